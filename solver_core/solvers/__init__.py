@@ -1,0 +1,1 @@
+"""Solvers: each is `solve(problem, *, time_limit) -> Schedule` (see registry)."""

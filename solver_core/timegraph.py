@@ -1,0 +1,188 @@
+"""Each car's time-node-energy graph: states (step, node, level), arcs = what it can do in a step.
+
+A plan is a path from the car's source to its sink; every solver built on this graph (exact MILP,
+Lagrangian decomposition, selfish baseline) prices the same arcs. Arc costs hold the separable
+terms (value of time, electricity, degradation, terminal cost-to-go and the linear part of the
+quadratic terms); the coupled parts (station use, congestion beyond one car, waiting beyond its
+linear part) are added by the solver that couples the cars.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import breadth_first_order
+
+from solver_core.costtogo import cost_to_go
+from solver_core.discretise import CarSetup, Discretisation
+
+
+class ArcKind(IntEnum):
+    DRIVE = 0
+    CHARGE = 1
+    WAIT = 2
+    ARRIVE = 3  # at the destination with enough energy: into the free absorbing mode
+    END = 4  # at step H, not arrived: pays the cost-to-go
+
+
+@dataclass
+class CarGraph:
+    """Arcs of one car's graph (pruned to states on some source-to-sink path)."""
+
+    setup: CarSetup
+    n_states: int
+    source: int
+    sink: int
+    state_level: np.ndarray
+    tail: np.ndarray
+    head: np.ndarray
+    kind: np.ndarray
+    k: np.ndarray  # step at which the arc starts
+    steps: np.ndarray  # steps of the horizon it covers
+    node: np.ndarray  # node of a charge / wait / arrive / end arc, else -1
+    edge: np.ndarray  # edge of a drive arc, else -1
+    dlevel: np.ndarray  # level change (charge > 0, drive < 0 on arrival)
+    cost: np.ndarray
+
+    @property
+    def n_arcs(self) -> int:
+        return int(self.tail.size)
+
+
+class _ArcBuffer:
+    def __init__(self) -> None:
+        self.cols: dict[str, list[np.ndarray]] = {
+            name: [] for name in ("tail", "head", "kind", "k", "steps", "node", "edge", "dlevel", "cost")
+        }
+
+    def add(self, tail: np.ndarray, head: np.ndarray, kind: ArcKind, k: np.ndarray, steps: np.ndarray | int,
+            node: np.ndarray | int, edge: int, dlevel: int, cost: np.ndarray | float) -> None:
+        m = tail.size
+        if m == 0:
+            return
+        vals = dict(tail=tail, head=head, kind=np.full(m, int(kind)), k=k,
+                    steps=np.broadcast_to(steps, (m,)), node=np.broadcast_to(node, (m,)),
+                    edge=np.full(m, edge), dlevel=np.full(m, dlevel), cost=np.broadcast_to(cost, (m,)))
+        for name, v in vals.items():
+            self.cols[name].append(np.asarray(v))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {}
+        for name, parts in self.cols.items():
+            dtype = float if name == "cost" else np.int64
+            out[name] = np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype=dtype)
+        return out
+
+
+def build_car_graph(disc: Discretisation, setup: CarSetup, *, wait_arc_cost: float | None = None) -> CarGraph:
+    """All plans of one car within the horizon, as a DAG (see module docstring).
+
+    `wait_arc_cost` is the linear cost put on each waiting arc; by default the first increment of
+    the quadratic waiting term, w_wait * (2 * waited_steps + 1).
+    """
+    assert setup.unserved is None
+    t = setup.tables
+    car = setup.car
+    H = disc.horizon
+    N = len(disc.network.nodes)
+    L1 = t.lmax + 1
+    layer = N * L1
+    n_dense = (H + 1) * layer
+    entry_state = n_dense
+    sink = n_dense + 1
+    w = disc.weights
+    if wait_arc_cost is None:
+        wait_arc_cost = w.waiting_quadratic * (2 * car.waited_steps + 1)
+    values = cost_to_go(disc, car.vehicle, setup.dest, setup.arrival_level)
+    drive_unit = disc.drive_step_cost + w.congestion_quadratic  # linear part of congestion: one car
+    buf = _ArcBuffer()
+
+    ks = np.arange(H)
+    levels = np.arange(t.lmin, L1)
+    kk, ll = np.meshgrid(ks, levels, indexing="ij")
+    kk, ll = kk.ravel(), ll.ravel()
+    dest = setup.dest
+    for n in range(N):
+        base = kk * layer + n * L1 + ll
+        free = ll < setup.arrival_level if n == dest else np.ones(ll.size, dtype=bool)
+        sel = free
+        buf.add(base[sel], base[sel] + layer, ArcKind.WAIT, kk[sel], 1, n, -1, 0, wait_arc_cost)
+        g = t.gain[n][ll]
+        for d in range(1, int(t.gain[n].max(initial=0)) + 1):
+            sel = free & (g >= d)
+            cost = disc.charge_cost(car.vehicle, n, kk[sel], d)
+            buf.add(base[sel], base[sel] + layer + d, ArcKind.CHARGE, kk[sel], 1, n, -1, d, cost)
+        if n == dest:
+            sel = ll >= setup.arrival_level
+            buf.add(base[sel], np.full(int(sel.sum()), sink), ArcKind.ARRIVE, kk[sel], 0, n, -1, 0, 0.0)
+    for e in range(len(disc.network.edges)):
+        i, j, c, tau = disc.edge_tail[e], disc.edge_head[e], int(t.consumption[e]), int(disc.edge_steps[e])
+        sel = ll - c >= t.lmin
+        if i == dest:
+            sel &= ll < setup.arrival_level
+        k_e, l_e = kk[sel], ll[sel]
+        tail = k_e * layer + i * L1 + l_e
+        inside = k_e + tau <= H
+        buf.add(tail[inside], (k_e[inside] + tau) * layer + j * L1 + l_e[inside] - c, ArcKind.DRIVE,
+                k_e[inside], tau, -1, e, -c, drive_unit * tau)
+        out = ~inside
+        if out.any():
+            k_o, l_o = k_e[out], l_e[out]
+            v = values[j, l_o - c]
+            ok = np.isfinite(v)
+            k_o, l_o, v = k_o[ok], l_o[ok], v[ok]
+            buf.add(tail[out][ok], np.full(k_o.size, sink), ArcKind.DRIVE, k_o, H - k_o, -1, e, -c,
+                    drive_unit * tau + v)
+    # Step H: arrive, or pay the cost-to-go.
+    last = H * layer + np.arange(N)[:, None] * L1 + np.arange(L1)[None, :]
+    v_all = values.copy()
+    nn, lv = np.nonzero(np.isfinite(v_all))
+    ended = np.where((nn == dest) & (lv >= setup.arrival_level), ArcKind.ARRIVE, ArcKind.END)
+    for kind in (ArcKind.ARRIVE, ArcKind.END):
+        sel = ended == kind
+        buf.add(last[nn[sel], lv[sel]], np.full(int(sel.sum()), sink), kind, np.full(int(sel.sum()), H), 0,
+                nn[sel], -1, 0, v_all[nn[sel], lv[sel]])
+    # Source: the car's start (after any pending steps), or the forced rest of its current edge.
+    start_step = min(setup.start_step, H)
+    start_state = start_step * layer + setup.start_node * L1 + setup.start_level
+    if setup.entry_edge is not None:
+        e = setup.entry_edge
+        if setup.entry_steps <= H:
+            buf.add(np.array([entry_state]), np.array([start_state]), ArcKind.DRIVE, np.array([0]),
+                    setup.entry_steps, -1, e, -setup.entry_levels, drive_unit * setup.entry_steps)
+        else:
+            v = values[setup.start_node, setup.start_level]
+            buf.add(np.array([entry_state]), np.array([sink]), ArcKind.DRIVE, np.array([0]), H, -1, e,
+                    -setup.entry_levels, drive_unit * setup.entry_steps + v)
+        source = entry_state
+    else:
+        source = start_state
+    arcs = buf.arrays()
+    return _prune(setup, arcs, n_dense + 2, source, sink, L1, setup.initial_level)
+
+
+def _prune(setup: CarSetup, arcs: dict[str, np.ndarray], n_states: int, source: int, sink: int, L1: int,
+           entry_level: int) -> CarGraph:
+    """Keep the arcs on some source-to-sink path; renumber their states densely."""
+    tail, head = arcs["tail"], arcs["head"]
+    ones = np.ones(tail.size)
+    fwd = coo_matrix((ones, (tail, head)), shape=(n_states, n_states)).tocsr()
+    reach = np.zeros(n_states, dtype=bool)
+    reach[breadth_first_order(fwd, source, directed=True, return_predecessors=False)] = True
+    back = np.zeros(n_states, dtype=bool)
+    back[breadth_first_order(fwd.T.tocsr(), sink, directed=True, return_predecessors=False)] = True
+    keep = reach[tail] & back[head]
+    states = np.unique(np.concatenate([tail[keep], head[keep], [source, sink]]))
+    remap = np.full(n_states, -1, dtype=np.int64)
+    remap[states] = np.arange(states.size)
+    level = np.where(states < n_states - 2, states % L1, -1)
+    level[states == n_states - 2] = entry_level
+    return CarGraph(
+        setup=setup, n_states=int(states.size), source=int(remap[source]), sink=int(remap[sink]),
+        state_level=level, tail=remap[tail[keep]], head=remap[head[keep]],
+        kind=arcs["kind"][keep], k=arcs["k"][keep], steps=arcs["steps"][keep], node=arcs["node"][keep],
+        edge=arcs["edge"][keep], dlevel=arcs["dlevel"][keep], cost=arcs["cost"][keep],
+    )
