@@ -18,7 +18,7 @@ class DeadlineExceeded(RuntimeError):
 def _child(conn: Any, fn: Callable[[], Any]) -> None:
     try:
         conn.send(("ok", fn()))
-    except BaseException as exc:  # noqa: BLE001 - reported to the parent
+    except BaseException as exc:
         conn.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
     finally:
         conn.close()

@@ -257,5 +257,15 @@ def json_schema(kind: Literal["problem", "schedule", "network"]) -> dict[str, ob
     return SCHEDULE_ADAPTER.json_schema()
 
 
-__all__ = ["ModelError", "ProblemDoc", "NetworkDoc", "CarDoc", "parse_problem", "load_problem_json",
-           "load_network_json", "schedule_to_json", "schedule_from_json", "json_schema"]
+__all__ = [
+    "CarDoc",
+    "ModelError",
+    "NetworkDoc",
+    "ProblemDoc",
+    "json_schema",
+    "load_network_json",
+    "load_problem_json",
+    "parse_problem",
+    "schedule_from_json",
+    "schedule_to_json",
+]

@@ -48,7 +48,7 @@ def _coupling_rows(prep: Prepared) -> dict[str, object]:
     return dict(offsets=offsets, n=n, car_of=car_of, **cat)
 
 
-def _build(prep: Prepared, *, quadratic: bool, relax: bool) -> _Model:  # noqa: C901
+def _build(prep: Prepared, *, quadratic: bool, relax: bool) -> _Model:
     disc = prep.disc
     w = disc.weights
     H = disc.horizon
@@ -245,7 +245,7 @@ def _schedule_from(prep: Prepared, model: _Model, out: _Outcome, name: str, note
         term = TerminationCondition.OPTIMAL
     else:
         term = TerminationCondition.TIME_LIMIT if not optimal else TerminationCondition.OPTIMAL
-    notes = notes + [f"solver time {out.solve_seconds:.3f} s, {model.x.size} arc variables"]
+    notes = [*notes, f"solver time {out.solve_seconds:.3f} s, {model.x.size} arc variables"]
     return assemble_schedule(prep.disc, paths, prep.unserved, solver=name,
                              status=Status(term, f"cvxpy status {out.status}"), objective=out.value,
                              bound=bound, wall_seconds=wall, notes=notes)
