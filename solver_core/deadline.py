@@ -16,6 +16,10 @@ class DeadlineExceeded(RuntimeError):
 
 
 def _child(conn: Any, fn: Callable[[], Any]) -> None:
+    # Solver libraries print banners on stdout (HiGHS does in its constructor); the child's
+    # answer goes through the pipe, so its stdout is silenced to keep the parent's output clean.
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
     try:
         conn.send(("ok", fn()))
     except BaseException as exc:

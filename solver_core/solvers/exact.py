@@ -170,7 +170,7 @@ def _run(model: _Model, backend: str, time_limit: float, mip_gap: float) -> _Out
     """Solve in this process (called inside the deadline child)."""
     t0 = time.perf_counter()
     if backend == "highs":
-        opts = dict(time_limit=float(time_limit), mip_rel_gap=mip_gap, threads=1, presolve="off",
+        opts = dict(time_limit=float(time_limit), mip_rel_gap=mip_gap, threads=1, presolve="off", output_flag=False,
                     random_seed=0)
         model.problem.solve(solver=cp.HIGHS, **opts)
     elif backend == "scip":
