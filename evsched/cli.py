@@ -38,10 +38,9 @@ def _load_problem(path: Path) -> Problem:
 
 
 def _run(problem: Problem, solver: str, time_limit: float, out: Path | None) -> None:
+    from evsched.report import summary
     from solver_core.loaders.json_format import schedule_to_json
     from solver_core.solvers.registry import SOLVERS, get_solver
-
-    from evsched.report import summary
 
     if solver not in SOLVERS:
         raise _fail(f"--solver: unknown solver {solver!r}; known: {', '.join(SOLVERS)}")
