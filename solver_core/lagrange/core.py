@@ -1,0 +1,472 @@
+"""The vectorised engine of the scalable solver (docs/model.md semantics, exactly).
+
+Cars are grouped by (vehicle, destination, arrival level): cars of one group share one value
+tensor V[k, n, l, g] (cheapest Lagrangian cost from state (k, n, l) to the sink), computed by one
+backward pass over the time layers for all groups of a vehicle type at once. A car's best response
+is then read off V by a forward walk, done for all cars at once (`simulate`).
+
+Relaxation (copy variables, every one exact at integers):
+- congestion: v(e,k) = cars on e during k, cost w_cong*v^2; multiplier mu(e,k) on each driving step
+  of an arc, sub-problem min over integer 0 <= v <= #cars of w_cong*v^2 - mu*v;
+- station: U(n,k) = cars charging, cost C|U - rho*S| and capacity U <= S; multiplier lam(n,k) on
+  each charging arc, sub-problem min over integer 0 <= U <= S of C|U - rho*S| - lam*U (capacity
+  is kept exactly inside this sub-problem);
+- waiting: W_c = the car's waiting steps, cost w_wait*((W0+W)^2 - W0^2); multiplier pi shared by
+  the cars of a group (a restricted choice of per-car multipliers, still a valid bound), sub-problem
+  per car min over integer 0 <= W <= H of that cost - pi*W.
+For any multipliers, sum of the cars' best-response costs + the sub-problem minima <= optimum
+(weak duality), so `dual_value` is a certified lower bound.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from solver_core.costtogo import cost_to_go
+from solver_core.discretise import CarSetup, Discretisation, VehicleTables
+from solver_core.vehicle import Vehicle
+
+INF = np.inf
+
+# decision kinds recorded by the simulation
+K_DRIVE, K_CHARGE, K_WAIT, K_ARRIVE, K_END = 0, 1, 2, 3, 4
+
+
+@dataclass
+class Block:
+    """All groups of one vehicle type."""
+
+    vehicle: Vehicle
+    tables: VehicleTables
+    keys: list[tuple[int, int]]  # (dest, arrival level) per group
+    lmin: int
+    L1: int
+    P: int  # low padding of the level axis (>= the largest consumption)
+    Dmax: int  # largest gain in one charging step
+    Lp: int
+    cons: np.ndarray  # (E,) levels per edge (original edge order)
+    gain: np.ndarray  # (N, L1)
+    vctg: np.ndarray  # (N, L1, G) terminal cost-to-go
+    V: np.ndarray = field(repr=False, default=None)  # (H+1, N, Lp, G)
+    base_rows: np.ndarray = field(repr=False, default=None)  # (E_sorted, L1)
+    gmask: list[np.ndarray] = field(repr=False, default_factory=list)  # per d: (S, L1, 1) 0/inf
+    cc: np.ndarray = field(repr=False, default=None)  # (S, H, Dmax+1) charge cost of d levels
+    dest_flat: np.ndarray = field(repr=False, default=None)
+
+    @property
+    def G(self) -> int:
+        return len(self.keys)
+
+
+@dataclass
+class SimResult:
+    """What one forward simulation did: counts, true cost, and each decision for assembly."""
+
+    sep: np.ndarray  # per car: separable cost (driving, charging, terminal)
+    v: np.ndarray  # (E, H) cars on edge
+    U: np.ndarray  # (S_all, H) cars charging per station node (disc.station_nodes order)
+    W: np.ndarray  # per car waiting steps
+    cost: float  # true aggregate objective
+    decisions: list[tuple[np.ndarray, ...]]  # (cars, k, kind, arg, node, level)
+
+
+class Engine:
+    """Value tensors, multipliers and simulations for a set of served cars."""
+
+    def __init__(self, disc: Discretisation, setups: list[CarSetup]) -> None:
+        self.disc = disc
+        self.setups = setups
+        net = disc.network
+        w = disc.weights
+        self.H = H = disc.horizon
+        self.N = N = len(net.nodes)
+        self.E = E = len(net.edges)
+        self.vot = disc.drive_step_cost
+        self.du = disc.drive_step_cost + w.congestion_quadratic
+        self.w_cong = w.congestion_quadratic
+        self.w_wait = w.waiting_quadratic
+        self.C = w.station_deviation
+        self.rho = w.preferred_utilisation
+        self.tau = disc.edge_steps.astype(np.int64)
+        self.head = disc.edge_head
+        self.tail = disc.edge_tail
+        # edges sorted by tail for the min-reduction per node
+        self.perm = np.argsort(self.tail, kind="stable")
+        st = self.tail[self.perm]
+        self.out_nodes, self.starts = np.unique(st, return_index=True)
+        out = [list(x) for x in net.out_edges]
+        dout = max((len(x) for x in out), default=0)
+        self.out_pad = np.full((N, max(dout, 1)), -1, dtype=np.int64)
+        for n, es in enumerate(out):
+            self.out_pad[n, : len(es)] = es
+        # stations: all station nodes (cost term) and the chargeable ones (charge arcs)
+        self.st_all = np.array(disc.station_nodes, dtype=np.int64)
+        self.S_all = disc.chargers[self.st_all].astype(np.int64) if self.st_all.size else np.zeros(0, np.int64)
+        self.st_row = np.full(N, -1, dtype=np.int64)  # node -> row in st_all
+        self.st_row[self.st_all] = np.arange(self.st_all.size)
+        self.st_ch = self.st_all[self.S_all > 0]
+        self.ch_row = np.full(N, -1, dtype=np.int64)  # node -> row in st_ch
+        self.ch_row[self.st_ch] = np.arange(self.st_ch.size)
+        self.ch_to_all = self.st_row[self.st_ch]
+        # cars
+        n_cars = len(setups)
+        self.n_cars = n_cars
+        self.block_of = np.zeros(n_cars, dtype=np.int64)
+        self.group_of = np.zeros(n_cars, dtype=np.int64)
+        self.blocks: list[Block] = []
+        by_vehicle: dict[Vehicle, int] = {}
+        group_index: list[dict[tuple[int, int], int]] = []
+        for c, s in enumerate(setups):
+            b = by_vehicle.get(s.car.vehicle)
+            if b is None:
+                b = len(self.blocks)
+                by_vehicle[s.car.vehicle] = b
+                self.blocks.append(self._new_block(s.car.vehicle))
+                group_index.append({})
+            key = (s.dest, s.arrival_level)
+            gi = group_index[b].get(key)
+            if gi is None:
+                gi = len(self.blocks[b].keys)
+                group_index[b][key] = gi
+                self.blocks[b].keys.append(key)
+            self.block_of[c] = b
+            self.group_of[c] = gi
+        for blk in self.blocks:
+            self._finish_block(blk)
+        self.start_step = np.array([min(s.start_step, H) for s in setups], dtype=np.int64)
+        self.start_node = np.array([s.start_node for s in setups], dtype=np.int64)
+        self.start_level = np.array([s.start_level for s in setups], dtype=np.int64)
+        self.dest = np.array([s.dest for s in setups], dtype=np.int64)
+        self.arr = np.array([s.arrival_level for s in setups], dtype=np.int64)
+        self.w0 = np.array([s.car.waited_steps for s in setups], dtype=np.int64)
+        self.entry_edge = np.array([-1 if s.entry_edge is None else s.entry_edge for s in setups], dtype=np.int64)
+        self.entry_steps = np.array([s.entry_steps for s in setups], dtype=np.int64)
+        # multipliers
+        self.mu = np.full((E, H), self.w_cong)
+        self.lam = np.zeros((self.st_all.size, H))
+        self.pi = [np.full(blk.G, self.w_wait) for blk in self.blocks]
+        self._cars_of_block = [np.flatnonzero(self.block_of == b) for b in range(len(self.blocks))]
+
+    # ------------------------------------------------------------------ setup
+    def _new_block(self, vehicle: Vehicle) -> Block:
+        t = self.disc.tables(vehicle)
+        L1 = t.lmax + 1
+        P = int(t.consumption.max(initial=0))
+        Dmax = int(t.gain.max(initial=0))
+        return Block(vehicle=vehicle, tables=t, keys=[], lmin=t.lmin, L1=L1, P=P, Dmax=Dmax, Lp=P + L1 + Dmax,
+                     cons=t.consumption.astype(np.int64), gain=t.gain.astype(np.int64), vctg=None)
+
+    def _finish_block(self, blk: Block) -> None:
+        disc, H, N = self.disc, self.H, self.N
+        G, L1, P, Lp = blk.G, blk.L1, blk.P, blk.Lp
+        vctg = np.empty((N, L1, G))
+        for g, (dest, arr) in enumerate(blk.keys):
+            vctg[:, :, g] = cost_to_go(disc, blk.vehicle, dest, arr)
+        blk.vctg = vctg
+        blk.V = np.full((H + 1, N, Lp, G), INF)
+        levels = np.arange(L1)
+        ps = self.perm
+        blk.base_rows = (self.head[ps] * Lp)[:, None] + P - blk.cons[ps][:, None] + levels[None, :]
+        S = self.st_ch.size
+        blk.gmask = [np.zeros((S, L1, 1))]
+        for d in range(1, blk.Dmax + 1):
+            m = np.where(blk.gain[self.st_ch] >= d, 0.0, INF)
+            m[:, : blk.lmin] = INF
+            blk.gmask.append(m[:, :, None])
+        cc = np.full((S, H, blk.Dmax + 1), INF)
+        for d in range(1, blk.Dmax + 1):
+            for r, n in enumerate(self.st_ch):
+                cc[r, :, d] = disc.charge_cost(blk.vehicle, int(n), np.arange(H), d)
+        blk.cc = cc
+        flat = []
+        for g, (dest, arr) in enumerate(blk.keys):
+            ls = np.arange(arr, L1)
+            flat.append((dest * L1 + ls) * G + g)
+        blk.dest_flat = np.concatenate(flat)
+
+    # ------------------------------------------------------------------ costs with multipliers
+    def drive_costs(self, mu: np.ndarray | None) -> np.ndarray:
+        """DC[e, k]: cost of a drive arc leaving at k (value of time inside the horizon, the rest of the
+        edge past H at the terminal rate, plus mu on each step inside when given)."""
+        H = self.H
+        k = np.arange(H)[None, :]
+        end = np.minimum(k + self.tau[:, None], H)
+        inside = end - k
+        over = self.tau[:, None] - inside
+        dc = self.vot * inside + self.du * over
+        if mu is not None:
+            cs = np.concatenate([np.zeros((self.E, 1)), np.cumsum(mu, axis=1)], axis=1)
+            dc = dc + np.take_along_axis(cs, end, axis=1) - cs[:, :H]
+        return dc
+
+    # ------------------------------------------------------------------ backward DP
+    def backward(self) -> None:
+        dc = self.drive_costs(self.mu)[self.perm]
+        lam_ch = self.lam[self.ch_to_all] if self.st_ch.size else np.zeros((0, self.H))
+        for b, blk in enumerate(self.blocks):
+            self._backward_block(blk, self.pi[b], dc, lam_ch)
+
+    def _backward_block(self, blk: Block, pi: np.ndarray, dc: np.ndarray, lam_ch: np.ndarray) -> None:
+        H, N = self.H, self.N
+        G, L1, P, Lp = blk.G, blk.L1, blk.P, blk.Lp
+        V = blk.V
+        V[H, :, P: P + L1, :] = blk.vctg
+        Vflat = V.reshape((H + 1) * N * Lp, G)
+        st = self.st_ch
+        tau_s = self.tau[self.perm]
+        E = tau_s.size
+        layer_rows = N * Lp
+        for k in range(H - 1, -1, -1):
+            Vk = V[k + 1, :, P: P + L1, :] + pi[None, None, :]
+            if st.size and blk.Dmax:
+                sub = Vk[st]
+                nxt = V[k + 1][st]
+                for d in range(1, blk.Dmax + 1):
+                    add = (blk.cc[:, k, d] + lam_ch[:, k])[:, None, None] + blk.gmask[d]
+                    np.minimum(sub, nxt[:, P + d: P + d + L1, :] + add, out=sub)
+                Vk[st] = sub
+            if E:
+                rows = blk.base_rows + (np.minimum(k + tau_s, H) * layer_rows)[:, None]
+                X = np.take(Vflat, rows.ravel(), axis=0).reshape(E, L1, G)
+                X += dc[:, k][:, None, None]
+                D = np.minimum.reduceat(X, self.starts, axis=0)
+                Vk[self.out_nodes] = np.minimum(Vk[self.out_nodes], D)
+            Vk[:, : blk.lmin, :] = INF
+            Vk.reshape(-1)[blk.dest_flat] = 0.0
+            V[k, :, P: P + L1, :] = Vk
+
+    # ------------------------------------------------------------------ dual value
+    def car_values(self) -> np.ndarray:
+        """Each car's best-response Lagrangian cost (from the current V)."""
+        out = np.empty(self.n_cars)
+        ent = self.entry_cost(self.mu)
+        for b, blk in enumerate(self.blocks):
+            cs = self._cars_of_block[b]
+            out[cs] = blk.V[self.start_step[cs], self.start_node[cs], blk.P + self.start_level[cs],
+                            self.group_of[cs]]
+        return out + ent
+
+    def entry_cost(self, mu: np.ndarray | None) -> np.ndarray:
+        """Cost of each car's forced rest of its current edge (0 for cars at a node)."""
+        out = np.zeros(self.n_cars)
+        for c in np.flatnonzero(self.entry_edge >= 0):
+            es, e = int(self.entry_steps[c]), int(self.entry_edge[c])
+            inside = min(es, self.H)
+            out[c] = self.vot * inside + self.du * (es - inside)
+            if mu is not None:
+                out[c] += float(mu[e, :inside].sum())
+        return out
+
+    def sub_values(self) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        """Sum of the copy-variable sub-problem minima, and their minimisers v*, U*, W*."""
+        total = 0.0
+        # congestion
+        if self.w_cong > 0:
+            vs = np.clip(np.floor(self.mu / (2 * self.w_cong) + 0.5), 0, self.n_cars)
+            total += float((self.w_cong * vs**2 - self.mu * vs).sum())
+        else:
+            vs = np.zeros_like(self.mu)
+        # stations
+        if self.st_all.size:
+            smax = int(self.S_all.max(initial=0))
+            grid = np.arange(smax + 1)[None, None, :]
+            S = self.S_all[:, None, None]
+            f = self.C * np.abs(grid - self.rho * S) - self.lam[:, :, None] * grid
+            f = np.where(grid <= S, f, INF)
+            us = np.argmin(f, axis=2)
+            total += float(np.take_along_axis(f, us[:, :, None], axis=2).sum())
+        else:
+            us = np.zeros((0, self.H), dtype=np.int64)
+        # waiting
+        pic = np.empty(self.n_cars)
+        for b in range(len(self.blocks)):
+            cs = self._cars_of_block[b]
+            pic[cs] = self.pi[b][self.group_of[cs]]
+        if self.w_wait > 0:
+            wst = np.clip(np.ceil((pic / self.w_wait - 2 * self.w0 - 1) / 2 - 1e-12), 0, self.H)
+            fw = self.w_wait * ((self.w0 + wst) ** 2 - self.w0**2) - pic * wst
+            total += float(fw.sum())
+        else:
+            wst = np.zeros(self.n_cars)
+        return total, vs, us, wst
+
+    # ------------------------------------------------------------------ forward simulation
+    def simulate(self, *, capacity: bool, record: bool = False, priority: np.ndarray | None = None) -> SimResult:
+        """Walk every car forward along its best response under the current V.
+
+        With `capacity`, a station where more cars want to charge than it has plugs serves those who
+        would lose most by not charging (ties: `priority`, lower first); the others take their best
+        other move (waiting is always possible), so the plan is feasible.
+        """
+        H, E = self.H, self.E
+        n = self.n_cars
+        node = self.start_node.copy()
+        level = self.start_level.copy()
+        tnext = self.start_step.copy()
+        done = np.zeros(n, dtype=bool)
+        sep = np.zeros(n)
+        dv = np.zeros((E, H + 1))
+        U = np.zeros((self.st_all.size, H), dtype=np.int64)
+        W = np.zeros(n, dtype=np.int64)
+        decisions: list[tuple[np.ndarray, ...]] = []
+        dc_l = self.drive_costs(self.mu)  # Lagrangian (decisions)
+        dc_r = self.drive_costs(None)  # real
+        lam_ch = self.lam[self.ch_to_all] if self.st_ch.size else np.zeros((0, H))
+        # entry arcs
+        ent = np.flatnonzero(self.entry_edge >= 0)
+        if ent.size:
+            es = self.entry_steps[ent]
+            inside = np.minimum(es, H)
+            sep[ent] += self.vot * inside + self.du * (es - inside)
+            np.add.at(dv, (self.entry_edge[ent], np.zeros(ent.size, dtype=np.int64)), 1)
+            np.add.at(dv, (self.entry_edge[ent], inside), -1)
+            over = ent[es > H]
+            for c in over:  # the edge runs past the horizon: terminal at its head
+                blk = self.blocks[self.block_of[c]]
+                sep[c] += blk.vctg[node[c], level[c], self.group_of[c]]
+            done[over] = True
+        if priority is None:
+            priority = np.arange(n)
+        for k in range(H + 1):
+            act = np.flatnonzero(~done & (tnext == k))
+            if act.size == 0:
+                continue
+            at_dest = (node[act] == self.dest[act]) & (level[act] >= self.arr[act])
+            arrived = act[at_dest]
+            if arrived.size:
+                done[arrived] = True
+                if record:
+                    decisions.append((arrived, np.full(arrived.size, k), np.full(arrived.size, K_ARRIVE),
+                                      np.zeros(arrived.size, np.int64), node[arrived].copy(), level[arrived].copy()))
+            act = act[~at_dest]
+            if act.size == 0:
+                continue
+            if k == H:
+                for b, blk in enumerate(self.blocks):
+                    cs = act[self.block_of[act] == b]
+                    sep[cs] += blk.vctg[node[cs], level[cs], self.group_of[cs]]
+                done[act] = True
+                if record:
+                    decisions.append((act, np.full(act.size, k), np.full(act.size, K_END),
+                                      np.zeros(act.size, np.int64), node[act].copy(), level[act].copy()))
+                continue
+            m = act.size
+            v_wait = np.empty(m)
+            v_drive = np.empty(m)
+            e_drive = np.empty(m, dtype=np.int64)
+            v_ch = np.full(m, INF)
+            d_ch = np.zeros(m, dtype=np.int64)
+            for b, blk in enumerate(self.blocks):
+                loc = np.flatnonzero(self.block_of[act] == b)
+                if loc.size == 0:
+                    continue
+                cs = act[loc]
+                g, nn, ll = self.group_of[cs], node[cs], level[cs]
+                V, P = blk.V, blk.P
+                v_wait[loc] = self.pi[b][g] + V[k + 1, nn, P + ll, g]
+                ep = self.out_pad[nn]
+                valid = ep >= 0
+                e = np.where(valid, ep, 0)
+                t = np.minimum(k + self.tau[e], H)
+                val = dc_l[e, k] + V[t, self.head[e], P + ll[:, None] - blk.cons[e], g[:, None]]
+                val[~valid] = INF
+                j = np.argmin(val, axis=1)
+                v_drive[loc] = val[np.arange(loc.size), j]
+                e_drive[loc] = e[np.arange(loc.size), j]
+                r = self.ch_row[nn]
+                okr = r >= 0
+                if okr.any() and blk.Dmax:
+                    rr = np.where(okr, r, 0)
+                    gl = blk.gain[nn, ll]
+                    for d in range(1, blk.Dmax + 1):
+                        ok = okr & (gl >= d)
+                        if not ok.any():
+                            break
+                        nxt = V[k + 1, nn, np.minimum(P + ll + d, blk.Lp - 1), g]
+                        cand = np.where(ok, blk.cc[rr, k, d] + lam_ch[rr, k] + nxt, INF)
+                        better = cand < v_ch[loc]
+                        sub_v = v_ch[loc]
+                        sub_d = d_ch[loc]
+                        sub_v[better] = cand[better]
+                        sub_d[better] = d
+                        v_ch[loc] = sub_v
+                        d_ch[loc] = sub_d
+            v_non = np.minimum(v_wait, v_drive)
+            want = v_ch < v_non
+            if capacity and want.any():
+                wi = np.flatnonzero(want)
+                nodes_w = node[act[wi]]
+                regret = v_non[wi] - v_ch[wi]
+                order = np.lexsort((priority[act[wi]], -regret, nodes_w))
+                ns = nodes_w[order]
+                first = np.ones(order.size, dtype=bool)
+                first[1:] = ns[1:] != ns[:-1]
+                grp_start = np.maximum.accumulate(np.where(first, np.arange(order.size), 0))
+                rank = np.arange(order.size) - grp_start
+                cap = self.disc.chargers[ns]
+                denied = wi[order[rank >= cap]]
+                want[denied] = False
+            # apply charging
+            ci = np.flatnonzero(want)
+            if ci.size:
+                cs = act[ci]
+                d = d_ch[ci]
+                nn = node[cs]
+                rr = self.ch_row[nn]
+                for b, blk in enumerate(self.blocks):
+                    sel = self.block_of[cs] == b
+                    if sel.any():
+                        sep[cs[sel]] += blk.cc[rr[sel], k, d[sel]]
+                np.add.at(U, (self.st_row[nn], np.full(cs.size, k)), 1)
+                if record:
+                    decisions.append((cs, np.full(cs.size, k), np.full(cs.size, K_CHARGE), d.copy(), nn.copy(),
+                                      level[cs].copy()))
+                level[cs] += d
+                tnext[cs] = k + 1
+            rest = np.flatnonzero(~want)
+            if rest.size:
+                is_wait = v_wait[rest] <= v_drive[rest]
+                wi = rest[is_wait]
+                cs = act[wi]
+                if cs.size:
+                    W[cs] += 1
+                    tnext[cs] = k + 1
+                    if record:
+                        decisions.append((cs, np.full(cs.size, k), np.full(cs.size, K_WAIT),
+                                          np.zeros(cs.size, np.int64), node[cs].copy(), level[cs].copy()))
+                di = rest[~is_wait]
+                cs = act[di]
+                if cs.size:
+                    e = e_drive[di]
+                    if not np.all(np.isfinite(v_drive[di])):
+                        raise RuntimeError("a car has no finite move (model inconsistency)")
+                    end = np.minimum(k + self.tau[e], H)
+                    sep[cs] += dc_r[e, k]
+                    np.add.at(dv, (e, np.full(cs.size, k)), 1)
+                    np.add.at(dv, (e, end), -1)
+                    if record:
+                        decisions.append((cs, np.full(cs.size, k), np.full(cs.size, K_DRIVE), e.copy(),
+                                          node[cs].copy(), level[cs].copy()))
+                    for b, blk in enumerate(self.blocks):
+                        sel = self.block_of[cs] == b
+                        if sel.any():
+                            level[cs[sel]] -= blk.cons[e[sel]]
+                    node[cs] = self.head[e]
+                    tnext[cs] = k + self.tau[e]
+                    over = k + self.tau[e] > H
+                    oc = cs[over]
+                    for b, blk in enumerate(self.blocks):
+                        sel = self.block_of[oc] == b
+                        if sel.any():
+                            c2 = oc[sel]
+                            sep[c2] += blk.vctg[node[c2], level[c2], self.group_of[c2]]
+                    done[oc] = True
+        v = np.cumsum(dv, axis=1)[:, :H]
+        cost = float(sep.sum())
+        cost += self.w_cong * float((v**2).sum())
+        if self.st_all.size:
+            cost += self.C * float(np.abs(U - self.rho * self.S_all[:, None]).sum())
+        cost += self.w_wait * float(((self.w0 + W) ** 2 - self.w0**2).sum())
+        return SimResult(sep=sep, v=v, U=U, W=W, cost=cost, decisions=decisions)

@@ -1,0 +1,214 @@
+"""Scalable solver: Lagrangian decomposition over cars with a certified gap (docs/model.md semantics).
+
+1. Relax the coupling (station capacity and deviation, congestion, waiting) with copy variables and
+   multipliers (see `solver_core.lagrange.core`). Each car's best response is a shortest path in its
+   time-node-energy graph; cars sharing (vehicle, destination, arrival level) share one value tensor,
+   computed by a backward DP vectorised over time layers x nodes x levels x groups.
+2. Dual value = sum of best responses + copy sub-problem minima: a valid lower bound at any prices.
+   Prices move by Polyak subgradient steps towards the best plan's cost.
+3. Primal: a forward simulation of all cars under the current prices where each over-demanded
+   station serves the cars that lose most without it and the others take their next best move
+   (waiting is always possible), so every plan respects capacity. The best plan is kept (anytime).
+4. Warm start: prices of the previous tick, shifted by the steps the state advanced.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from solver_core.costtogo import unreachable_reason
+from solver_core.discretise import Discretisation
+from solver_core.lagrange.assemble import car_paths
+from solver_core.lagrange.core import Engine, SimResult
+from solver_core.plan import assemble_schedule
+from solver_core.problem import Problem
+from solver_core.schedule import Schedule, Status, TerminationCondition, UnservedCar
+
+
+@dataclass
+class WarmStart:
+    """Prices from a previous solve, keyed so they survive a changed car set.
+
+    `mu[(tail, head)]` and `lam[station]` are arrays over the previous problem's steps; `pi` maps
+    (vehicle, destination id, arrival level) to the waiting price. `shift` steps are dropped from the
+    front when applied (the state advanced that many steps).
+    """
+
+    mu: dict[tuple[str, str], np.ndarray] = field(default_factory=dict)
+    lam: dict[str, np.ndarray] = field(default_factory=dict)
+    pi: dict[tuple[object, str, int], float] = field(default_factory=dict)
+    shift: int = 0
+    upper: float | None = None
+
+    def shifted(self, steps: int) -> WarmStart:
+        return WarmStart(self.mu, self.lam, self.pi, self.shift + steps, None)
+
+
+def _shift(arr: np.ndarray, shift: int, H: int, fill: float) -> np.ndarray:
+    out = np.full(H, fill)
+    src = arr[shift:]
+    n = min(H, src.size)
+    out[:n] = src[:n]
+    if n < H and src.size:
+        out[n:] = src[-1] if n else fill
+    return out
+
+
+def _apply_warm(eng: Engine, ws: WarmStart) -> None:
+    net = eng.disc.network
+    H = eng.H
+    for e, edge in enumerate(net.edges):
+        arr = ws.mu.get((edge.tail, edge.head))
+        if arr is not None:
+            eng.mu[e] = _shift(arr, ws.shift, H, eng.w_cong)
+    for r, n in enumerate(eng.st_all):
+        arr = ws.lam.get(net.nodes[n].id)
+        if arr is not None:
+            eng.lam[r] = _shift(arr, ws.shift, H, 0.0)
+    for b, blk in enumerate(eng.blocks):
+        for g, (dest, arr_level) in enumerate(blk.keys):
+            p = ws.pi.get((blk.vehicle, net.nodes[dest].id, arr_level))
+            if p is not None:
+                eng.pi[b][g] = p
+
+
+def _export_warm(eng: Engine, upper: float) -> WarmStart:
+    net = eng.disc.network
+    mu = {(e.tail, e.head): eng.mu[i].copy() for i, e in enumerate(net.edges)}
+    lam = {net.nodes[n].id: eng.lam[r].copy() for r, n in enumerate(eng.st_all)}
+    pi = {}
+    for b, blk in enumerate(eng.blocks):
+        for g, (dest, arr_level) in enumerate(blk.keys):
+            pi[(blk.vehicle, net.nodes[dest].id, arr_level)] = float(eng.pi[b][g])
+    return WarmStart(mu, lam, pi, 0, upper)
+
+
+@dataclass
+class _Best:
+    sim: SimResult | None = None
+    upper: float = np.inf
+    lower: float = -np.inf
+    iterations: int = 0
+    primal_runs: int = 0
+    history: list[tuple[float, float, float]] = field(default_factory=list)  # (seconds, lower, upper)
+
+
+def _init_prices_from(eng: Engine, sim: SimResult) -> None:
+    """Prices that make the plan `sim` look locally consistent: congestion at the marginal cost of the
+    observed flows, stations at +-C by the side of rho*S they are on (and above it when full)."""
+    if eng.w_cong > 0:
+        eng.mu = eng.w_cong * np.maximum(2.0 * sim.v, 1.0)
+    if eng.st_all.size:
+        target = eng.rho * eng.S_all[:, None]
+        eng.lam = np.where(target < sim.U, eng.C, np.where(target > sim.U, -eng.C, 0.0))
+
+
+def _step(eng: Engine, br: SimResult, vs: np.ndarray, us: np.ndarray, wst: np.ndarray, gap_abs: float,
+          theta: float) -> None:
+    """One Polyak subgradient step on (mu, lam, pi)."""
+    g_mu = (br.v - vs) if eng.w_cong > 0 else np.zeros_like(eng.mu)
+    g_lam = (br.U - us).astype(float)
+    g_pi = []
+    for b in range(len(eng.blocks)):
+        cs = eng._cars_of_block[b]
+        diff = (br.W[cs] - wst[cs]).astype(float) if eng.w_wait > 0 else np.zeros(cs.size)
+        g_pi.append(np.bincount(eng.group_of[cs], weights=diff, minlength=eng.blocks[b].G))
+    norm2 = float((g_mu**2).sum() + (g_lam**2).sum() + sum(float((x**2).sum()) for x in g_pi))
+    if norm2 <= 0:
+        return
+    t = theta * max(gap_abs, 1e-9) / norm2
+    if eng.w_cong > 0:
+        eng.mu = eng.mu + t * g_mu
+    eng.lam = eng.lam + t * g_lam
+    if eng.w_wait > 0:
+        for b in range(len(eng.blocks)):
+            eng.pi[b] = eng.pi[b] + t * g_pi[b]
+
+
+def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_start: WarmStart | None = None,
+                         target_gap: float = 0.02, max_iterations: int = 500) -> tuple[Schedule, WarmStart]:
+    """`solve_scalable`, also returning the prices for a warm start of the next tick."""
+    t0 = time.perf_counter()
+    deadline = t0 + max(0.1, time_limit)
+    disc = Discretisation(problem)
+    setups = []
+    unserved: list[UnservedCar] = []
+    for s in disc.cars:
+        reason = s.unserved or unreachable_reason(disc, s)
+        if reason is not None:
+            unserved.append(UnservedCar(s.car.id, reason))
+        else:
+            setups.append(s)
+    notes = [f"Lagrangian decomposition over {len(setups)} cars, energy step {problem.energy_step_kwh} kWh"]
+    if not setups:
+        sched = assemble_schedule(disc, [], unserved, solver="scalable",
+                                  status=Status(TerminationCondition.OPTIMAL, "no car to plan"), objective=None,
+                                  bound=None, wall_seconds=time.perf_counter() - t0, notes=notes)
+        return sched, WarmStart()
+    eng = Engine(disc, setups)
+    notes.append(f"{sum(b.G for b in eng.blocks)} (vehicle, destination) groups in {len(eng.blocks)} vehicle types")
+    best = _Best()
+    if warm_start is not None:
+        _apply_warm(eng, warm_start)
+        notes.append(f"warm start: prices shifted by {warm_start.shift} steps")
+    theta = 1.0
+    stall = 0
+    first = True
+    while True:
+        eng.backward()
+        sub, vs, us, wst = eng.sub_values()
+        lower = float(eng.car_values().sum()) + sub
+        improved_lb = not np.isfinite(best.lower) or lower > best.lower + 1e-9 * max(1.0, abs(best.lower))
+        if improved_lb:
+            best.lower = lower
+        prim = eng.simulate(capacity=True, record=True)
+        best.primal_runs += 1
+        if prim.cost < best.upper:
+            best.upper, best.sim = prim.cost, prim
+        best.iterations += 1
+        now = time.perf_counter()
+        best.history.append((now - t0, best.lower, best.upper))
+        gap = max(0.0, best.upper - best.lower) / max(1.0, abs(best.upper))
+        per_iter = (now - t0) / best.iterations
+        if gap <= target_gap or now + per_iter > deadline or best.iterations >= max_iterations:
+            break
+        if first and warm_start is None:
+            _init_prices_from(eng, prim)
+            first = False
+            continue
+        first = False
+        if not improved_lb:
+            stall += 1
+            if stall >= 3:
+                theta *= 0.5
+                stall = 0
+        else:
+            stall = 0
+        br = eng.simulate(capacity=False)
+        _step(eng, br, vs, us, wst, best.upper - lower, theta)
+    assert best.sim is not None
+    paths = car_paths(eng, best.sim)
+    wall = time.perf_counter() - t0
+    gap = max(0.0, best.upper - best.lower) / max(1.0, abs(best.upper))
+    term = TerminationCondition.OPTIMAL if gap <= 1e-9 else TerminationCondition.TIME_LIMIT
+    msg = (f"gap {gap:.4%} after {best.iterations} price iterations"
+           + ("" if gap <= target_gap else f" (target {target_gap:.2%} not reached)"))
+    notes.append(msg)
+    sched = assemble_schedule(disc, paths, unserved, solver="scalable", status=Status(term, msg),
+                              objective=None, bound=best.lower, wall_seconds=wall, notes=notes)
+    if sched.objective is not None and abs(sched.objective - best.upper) > 1e-6 * max(1.0, abs(best.upper)):
+        raise AssertionError(f"scalable: simulated cost {best.upper} != assembled cost {sched.objective}")
+    sched.wall_seconds = time.perf_counter() - t0
+    return sched, _export_warm(eng, best.upper)
+
+
+def solve_scalable(problem: Problem, *, time_limit: float = 60.0, warm_start: WarmStart | None = None,
+                   target_gap: float = 0.02) -> Schedule:
+    """A feasible schedule with a certified lower bound (gap = (objective - bound) / objective).
+
+    Stops at `target_gap` or when the next iteration would pass `time_limit` (best plan so far).
+    """
+    return solve_scalable_state(problem, time_limit=time_limit, warm_start=warm_start, target_gap=target_gap)[0]
