@@ -134,3 +134,17 @@ def test_cost_breakdown_by_stakeholder_sums_to_total(example_problem: Problem) -
     assert set(parts) == {"drivers", "operators", "utility"}
     assert math.isclose(sum(parts.values()), s.costs.total)
     assert math.isclose(s.costs.total, s.objective, rel_tol=1e-9)
+
+
+def test_time_limit_returns_a_valid_plan_with_bound_and_gap(example_problem: Problem) -> None:
+    import sys
+
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "bench"))
+    from scaling import with_cars
+
+    p = dataclasses.replace(with_cars(example_problem, 20), horizon=20)
+    s = checked(p, time_limit=3.0)
+    assert s.status.is_ok and len(s.cars) == 20
+    assert s.bound is not None and s.objective is not None and s.bound <= s.objective + 1e-6
+    assert s.gap is not None and (s.status.termination is TerminationCondition.OPTIMAL) == (s.gap <= 1e-6)
+    assert s.wall_seconds < 3.0 + 10.0  # solve limit plus build and the kill grace

@@ -19,7 +19,7 @@ import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 
-from solver_core.bounds import prune_by_bounds
+from solver_core.bounds import Bounds, prune_by_bounds
 from solver_core.deadline import DeadlineExceeded, call_with_deadline
 from solver_core.plan import CarPath, assemble_schedule, path_from_flow
 from solver_core.problem import Problem
@@ -194,23 +194,24 @@ def _run(model: _Model, backend: str, time_limit: float, mip_gap: float) -> _Out
 
 def solve_exact(problem: Problem, *, backend: str = "highs", time_limit: float = 60.0,
                 mip_gap: float = 1e-7, hard_deadline: bool = True, prune: bool = True) -> Schedule:
-    """Optimal schedule (or the incumbent with bound and gap on time-out).
+    """Optimal schedule, or on time-out the best plan found with its bound and gap.
 
-    `prune` first drops every arc no optimal plan can use (bounds.prune_by_bounds; exact).
+    `prune` first drops every arc no optimal plan can use (bounds.prune_by_bounds; exact); the
+    sequential plan it starts from is the fallback when the MIP returns nothing better in time.
     """
     t0 = time.perf_counter()
     prep = prepare(problem)
-    lower = None
-    if prune and prep.graphs:
-        bounds = prune_by_bounds(prep.disc, prep.graphs)
-        prep.graphs = bounds.graphs
-        lower = bounds.lower
     name = "exact" if backend == "highs" else f"exact-{backend}"
     notes = [f"time-node-energy MILP, energy step {problem.energy_step_kwh} kWh, backend {backend}"]
     if not prep.graphs:
         return assemble_schedule(prep.disc, [], prep.unserved, solver=name,
                                  status=Status(TerminationCondition.OPTIMAL, "no car to plan"),
                                  objective=None, bound=None, wall_seconds=time.perf_counter() - t0, notes=notes)
+    fallback: Bounds | None = None
+    if prune:
+        fallback = prune_by_bounds(prep.disc, prep.graphs)
+        prep.graphs = fallback.graphs
+        notes.append(f"pruned arcs {fallback.arcs_before} -> {fallback.arcs_after}")
     model = _build(prep, quadratic=(backend == "scip"), relax=False)
     remaining = max(1.0, time_limit - (time.perf_counter() - t0))
     try:
@@ -219,36 +220,48 @@ def solve_exact(problem: Problem, *, backend: str = "highs", time_limit: float =
         else:
             out = _run(model, backend, remaining, mip_gap)
     except DeadlineExceeded as exc:
-        return assemble_schedule(prep.disc, [], prep.unserved, solver=name,
-                                 status=Status(TerminationCondition.NO_SOLUTION, f"killed: {exc}"),
-                                 objective=None, bound=None, wall_seconds=time.perf_counter() - t0, notes=notes)
-    if lower is not None and out.bound is not None:
-        out.bound = max(out.bound, lower)
-    return _schedule_from(prep, model, out, name, notes, t0, mip_gap)
+        out = _Outcome(f"killed: {exc}", None, None, None, time.perf_counter() - t0)
+    return _schedule_from(prep, model, out, name, notes, t0, mip_gap, fallback)
+
+
+def _paths_or_none(prep: Prepared, model: _Model, out: _Outcome) -> list[CarPath] | None:
+    """Per-car paths from the MIP values, or None when they are absent or not an integral plan
+    (a time-limited HiGHS run may return values that are no incumbent)."""
+    if out.x is None or np.abs(out.x - np.round(out.x)).max(initial=0.0) > 1e-6:
+        return None
+    try:
+        return [path_from_flow(g, out.x[model.offsets[i]: model.offsets[i + 1]]) for i, g in enumerate(prep.graphs)]
+    except ValueError:
+        return None
 
 
 def _schedule_from(prep: Prepared, model: _Model, out: _Outcome, name: str, notes: list[str], t0: float,
-                   mip_gap: float) -> Schedule:
-    wall = time.perf_counter() - t0
-    if out.x is None or out.value is None or not np.isfinite(out.value):
+                   mip_gap: float, fallback: Bounds | None) -> Schedule:
+    """The MIP's plan if it has one (and beats the fallback), else the fallback plan."""
+    paths = _paths_or_none(prep, model, out)
+    has_plan = paths is not None and out.value is not None and np.isfinite(out.value)
+    bound = out.bound
+    if fallback is not None:
+        bound = fallback.lower if bound is None else max(bound, fallback.lower)
+    if has_plan and out.status == cp.OPTIMAL and bound is None:
+        bound = out.value
+    if has_plan and (fallback is None or out.value <= fallback.upper + 1e-9):
+        assert paths is not None and out.value is not None
+        objective: float = out.value
+        source = f"MIP ({out.status})"
+    elif fallback is not None:
+        paths, objective = fallback.incumbent, fallback.upper
+        source = f"sequential fallback plan; MIP status {out.status}"
+    else:
         term = TerminationCondition.INFEASIBLE if out.status == cp.INFEASIBLE else TerminationCondition.NO_SOLUTION
         return assemble_schedule(prep.disc, [], prep.unserved, solver=name,
-                                 status=Status(term, f"cvxpy status {out.status}"), objective=None, bound=None,
-                                 wall_seconds=wall, notes=notes)
-    paths: list[CarPath] = []
-    for i, g in enumerate(prep.graphs):
-        seg = out.x[model.offsets[i]: model.offsets[i + 1]]
-        paths.append(path_from_flow(g, seg))
-    optimal = out.status == cp.OPTIMAL
-    bound = out.bound if out.bound is not None else (out.value if optimal else None)
-    if optimal and bound is not None and out.value - bound <= mip_gap * max(1.0, abs(out.value)) + 1e-9:
-        term = TerminationCondition.OPTIMAL
-    else:
-        term = TerminationCondition.TIME_LIMIT if not optimal else TerminationCondition.OPTIMAL
-    notes = [*notes, f"solver time {out.solve_seconds:.3f} s, {model.x.size} arc variables"]
-    return assemble_schedule(prep.disc, paths, prep.unserved, solver=name,
-                             status=Status(term, f"cvxpy status {out.status}"), objective=out.value,
-                             bound=bound, wall_seconds=wall, notes=notes)
+                                 status=Status(term, f"MIP status {out.status}"), objective=None, bound=None,
+                                 wall_seconds=time.perf_counter() - t0, notes=notes)
+    proven = bound is not None and objective - bound <= mip_gap * max(1.0, abs(objective)) + 1e-9
+    term = TerminationCondition.OPTIMAL if proven else TerminationCondition.TIME_LIMIT
+    notes = [*notes, f"plan from {source}; solver time {out.solve_seconds:.3f} s, {model.x.size} arc variables"]
+    return assemble_schedule(prep.disc, paths, prep.unserved, solver=name, status=Status(term, source),
+                             objective=objective, bound=bound, wall_seconds=time.perf_counter() - t0, notes=notes)
 
 
 def solve_exact_scip(problem: Problem, *, time_limit: float = 60.0, mip_gap: float = 1e-7,
