@@ -19,6 +19,7 @@ SOLVERS: dict[str, tuple[str, str, str]] = {
     "brute": ("solver_core.solvers.brute", "solve_brute", "enumerates every plan (tiny cases only)"),
     "scalable": ("solver_core.solvers.scalable", "solve_scalable", "Lagrangian decomposition, certified gap"),
     "selfish": ("solver_core.solvers.selfish", "solve_selfish", "each car alone, first come first served"),
+    "auto": ("solver_core.solvers.select", "solve_auto", "exact when small, scalable beyond (solvers/select.py)"),
 }
 
 

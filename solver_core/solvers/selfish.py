@@ -1,0 +1,148 @@
+"""Selfish baseline: every car plans alone, then stations serve first come, first served.
+
+1. Each car's own cheapest plan on the free network, ignoring all other cars: its separable costs
+   (value of time driving and charging, electricity, degradation, cost-to-go at the horizon) plus
+   one car's share of congestion (w_cong per driving step) and the first waiting increment; no
+   station price (it does not know who else will be there).
+2. The plans are then played out together: each car performs its planned moves in order (drive an
+   edge, charge d levels, wait); a car that wants to charge when every plug is busy queues (waits,
+   which costs) and is served first come, first served (a car already charging keeps its plug, then
+   the longest queued, then car order). Its later moves shift in time; at the horizon it pays the
+   cost-to-go from where it really is. The result is a feasible plan (capacity respected), priced by
+   the same aggregate objective as every solver.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from solver_core.costtogo import unreachable_reason
+from solver_core.discretise import Discretisation
+from solver_core.lagrange.assemble import car_paths
+from solver_core.lagrange.core import K_ARRIVE, K_CHARGE, K_DRIVE, K_END, K_WAIT, Engine, SimResult
+from solver_core.plan import assemble_schedule
+from solver_core.problem import Problem
+from solver_core.schedule import Schedule, Status, TerminationCondition, UnservedCar
+
+
+def _own_plans(eng: Engine) -> list[list[tuple[int, int]]]:
+    """Each car's planned moves [(kind, arg)] from its lone best response."""
+    eng.mu[:] = eng.w_cong
+    eng.lam[:] = 0.0
+    for p in eng.pi:
+        p[:] = eng.w_wait
+    eng.backward()
+    sim = eng.simulate(capacity=False, record=True)
+    moves: list[list[tuple[int, int, int]]] = [[] for _ in range(eng.n_cars)]
+    for cars, ks, kinds, args, _, _ in sim.decisions:
+        for c, k, kd, a in zip(cars.tolist(), ks.tolist(), kinds.tolist(), args.tolist(), strict=True):
+            moves[c].append((k, kd, a))
+    return [[(kd, a) for _, kd, a in sorted(m)] for m in moves]
+
+
+def _fcfs(eng: Engine, plans: list[list[tuple[int, int]]]) -> SimResult:
+    """Play the plans out with first-come-first-served queues at stations."""
+    H = eng.H
+    n = eng.n_cars
+    node = eng.start_node.tolist()
+    level = eng.start_level.tolist()
+    tnext = eng.start_step.tolist()
+    done = [False] * n
+    for c in np.flatnonzero((eng.entry_edge >= 0) & (eng.entry_steps > H)):
+        done[c] = True
+    pos = [0] * n
+    queued_since: list[int | None] = [None] * n
+    charging_prev: list[int] = [-1] * n  # node charged at in the previous step
+    dec: list[tuple[int, int, int, int, int, int]] = []
+    chargers = eng.disc.chargers
+    for k in range(H + 1):
+        active = [c for c in range(n) if not done[c] and tnext[c] == k]
+        requests: dict[int, list[int]] = {}
+        for c in active:
+            at_dest = node[c] == eng.dest[c] and level[c] >= eng.arr[c]
+            if at_dest:
+                dec.append((c, k, K_ARRIVE, 0, node[c], level[c]))
+                done[c] = True
+                continue
+            if k == H or pos[c] >= len(plans[c]):
+                dec.append((c, k, K_END, 0, node[c], level[c]))
+                done[c] = True
+                continue
+            kind, arg = plans[c][pos[c]]
+            if kind == K_CHARGE:
+                if queued_since[c] is None:
+                    queued_since[c] = k
+                requests.setdefault(node[c], []).append(c)
+                continue
+            if kind == K_END:
+                dec.append((c, k, K_END, 0, node[c], level[c]))
+                done[c] = True
+                continue
+            if kind == K_ARRIVE:  # cannot happen before reaching the destination; guard
+                dec.append((c, k, K_END, 0, node[c], level[c]))
+                done[c] = True
+                continue
+            pos[c] += 1
+            charging_prev[c] = -1
+            if kind == K_WAIT:
+                dec.append((c, k, K_WAIT, 0, node[c], level[c]))
+                tnext[c] = k + 1
+            else:  # drive
+                e = arg
+                blk = eng.blocks[eng.block_of[c]]
+                dec.append((c, k, K_DRIVE, e, node[c], level[c]))
+                level[c] -= int(blk.cons[e])
+                node[c] = int(eng.head[e])
+                tnext[c] = k + int(eng.tau[e])
+                if tnext[c] > H:
+                    done[c] = True
+        for st, cars in requests.items():
+            cars.sort(key=lambda c, st=st: (charging_prev[c] != st, queued_since[c], c))
+            cap = int(chargers[st])
+            for i, c in enumerate(cars):
+                if i < cap:
+                    d = plans[c][pos[c]][1]
+                    dec.append((c, k, K_CHARGE, d, st, level[c]))
+                    level[c] += d
+                    pos[c] += 1
+                    charging_prev[c] = st
+                    queued_since[c] = None
+                else:
+                    dec.append((c, k, K_WAIT, 0, st, level[c]))
+                    charging_prev[c] = -1
+                tnext[c] = k + 1
+    arr = np.array(dec, dtype=np.int64).reshape(-1, 6)
+    decisions = [tuple(arr[:, i].copy() for i in range(6))]
+    return SimResult(sep=np.zeros(n), v=np.zeros((eng.E, H)), U=np.zeros((eng.st_all.size, H), dtype=np.int64),
+                     W=np.zeros(n, dtype=np.int64), cost=float("nan"), decisions=decisions)
+
+
+def solve_selfish(problem: Problem, *, time_limit: float = 60.0) -> Schedule:
+    """Each car's lone cheapest plan, played out with first-come-first-served station queues."""
+    t0 = time.perf_counter()
+    disc = Discretisation(problem)
+    setups = []
+    unserved: list[UnservedCar] = []
+    for s in disc.cars:
+        reason = s.unserved or unreachable_reason(disc, s)
+        if reason is not None:
+            unserved.append(UnservedCar(s.car.id, reason))
+        else:
+            setups.append(s)
+    notes = ["selfish: each car's lone cheapest plan, first-come-first-served queues at stations"]
+    status = Status(TerminationCondition.OPTIMAL, "baseline (no optimality claim for the fleet)")
+    if not setups:
+        return assemble_schedule(disc, [], unserved, solver="selfish", status=status, objective=None, bound=None,
+                                 wall_seconds=time.perf_counter() - t0, notes=notes)
+    eng = Engine(disc, setups)
+    plans = _own_plans(eng)
+    sim = _fcfs(eng, plans)
+    paths = car_paths(eng, sim)
+    sched = assemble_schedule(disc, paths, unserved, solver="selfish", status=status, objective=None, bound=None,
+                              wall_seconds=time.perf_counter() - t0, notes=notes)
+    queued = sum(1 for p in sched.cars for s in p.timeline if s.mode.value == "waiting")
+    sched.notes.append(f"{queued} car-steps waiting in the realised plan")
+    sched.wall_seconds = time.perf_counter() - t0
+    return sched

@@ -1,0 +1,84 @@
+"""Scalable solver: matches exact on small cases, certified bound, valid plans, warm start."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from solver_core.check import check_schedule
+from solver_core.scenarios import irish, sioux_falls
+from solver_core.solvers.registry import solve
+from solver_core.solvers.scalable import solve_scalable, solve_scalable_state
+from solver_core.solvers.select import choose_solver
+from tests.builders import at_node, line_network, problem
+
+
+def _valid(p, s):  # type: ignore[no-untyped-def]
+    assert check_schedule(p, s) == []
+    assert s.objective is not None and s.bound is not None
+    assert s.bound <= s.objective + 1e-6 * max(1.0, abs(s.objective))
+
+
+def test_example_matches_exact(example_problem) -> None:  # type: ignore[no-untyped-def]
+    ex = solve(example_problem, "exact", time_limit=60)
+    s = solve_scalable(example_problem, target_gap=1e-6, time_limit=10)
+    _valid(example_problem, s)
+    assert s.bound <= ex.objective + 1e-6 <= s.objective + 2e-6
+    assert s.objective <= ex.objective * 1.005
+
+
+def test_capacity_is_respected_on_a_tight_station() -> None:
+    # one charger, three cars that all need it: the plan must queue them
+    net = line_network((1, 0, 0), length_km=60.0)
+    cars = [at_node(f"c{i}", "n0", "n2", 12.0) for i in range(3)]
+    p = problem(net, cars, horizon=30)
+    ex = solve(p, "exact", time_limit=60)
+    s = solve_scalable(p, target_gap=1e-6, time_limit=10)
+    _valid(p, s)
+    assert max(max(o.charging) for o in s.stations) <= 1
+    assert s.bound <= ex.objective + 1e-6
+    assert s.objective <= ex.objective * 1.005 + 1e-9
+
+
+@pytest.mark.parametrize("make", [lambda: sioux_falls(5, seed=3, horizon=24), lambda: irish(8, seed=2)])
+def test_within_half_percent_of_exact(data_dir, make) -> None:  # type: ignore[no-untyped-def]
+    p = make()
+    ex = solve(p, "exact", time_limit=120)
+    assert ex.status.termination.value == "optimal"
+    s = solve_scalable(p, target_gap=1e-3, time_limit=30)
+    _valid(p, s)
+    assert s.bound <= ex.objective + 1e-6 * abs(ex.objective)
+    assert ex.objective <= s.objective + 1e-6 * abs(ex.objective)
+    assert s.objective <= ex.objective * 1.005
+
+
+def test_larger_instance_states_its_gap_and_is_valid(data_dir) -> None:  # type: ignore[no-untyped-def]
+    p = irish(200, seed=5)
+    s = solve_scalable(p, time_limit=20)
+    _valid(p, s)
+    assert s.gap is not None and s.gap < 0.1
+    assert any("gap" in n for n in s.notes)
+
+
+def test_warm_start_is_valid(data_dir) -> None:  # type: ignore[no-untyped-def]
+    from solver_core.rhc import advance
+
+    p0 = irish(60, seed=4)
+    s0, ws = solve_scalable_state(p0, time_limit=10)
+    p1 = advance(p0, s0, 1)
+    extra = tuple(dataclasses.replace(c, id=f"new-{c.id}") for c in irish(3, seed=99).cars)
+    p1 = dataclasses.replace(p1, cars=tuple(p1.cars) + extra)
+    s1 = solve_scalable(p1, time_limit=10, warm_start=ws.shifted(1))
+    _valid(p1, s1)
+
+
+def test_selection_and_auto(example_problem, data_dir) -> None:  # type: ignore[no-untyped-def]
+    assert choose_solver(example_problem, 30)[0] == "exact"
+    big = irish(300, seed=1)
+    name, reason = choose_solver(big, 30)
+    assert name == "scalable" and reason
+    assert choose_solver(example_problem, 0.5)[0] == "scalable"
+    s = solve(example_problem, "auto", time_limit=20)
+    assert s.notes[0].startswith("auto: ran exact")
+    assert check_schedule(example_problem, s) == []
