@@ -1,0 +1,48 @@
+from __future__ import annotations
+
+import asyncio
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query, Request
+
+from service.deps import MetricsDep, SettingsDep
+from service.errors import ApiError, model_error
+from service.schemas import ERRORS
+from service.worker import SolveFailed, SolveTimeout
+from solver_core.errors import ModelError
+from solver_core.loaders.json_format import ProblemDoc
+from solver_core.rhc import default_solver_name
+from solver_core.schedule import Schedule, Status, TerminationCondition
+
+router = APIRouter(prefix="/v1", tags=["solve"], responses={413: ERRORS[413], 422: ERRORS[422], 409: ERRORS[409]})
+ONE_SHOT_SOLVERS = ("default", "exact", "auto", "scalable", "selfish")
+
+
+@router.post("/solve", response_model=Schedule, summary="One-shot solve of a full Problem document (stateless)")
+async def solve(doc: ProblemDoc, request: Request, settings: SettingsDep, metrics: MetricsDep,
+                time_limit: Annotated[float | None, Query(gt=0, le=3600, description="seconds (<= the budget)")] = None,
+                ) -> Any:
+    if len(doc.cars) > settings.max_solve_cars:
+        raise ApiError(413, "problem_too_large", f"{len(doc.cars)} cars > {settings.max_solve_cars}", field="cars")
+    if doc.horizon > settings.max_solve_horizon:
+        raise ApiError(413, "problem_too_large", f"horizon {doc.horizon} > {settings.max_solve_horizon}",
+                       field="horizon")
+    if len(doc.network.nodes) > settings.max_solve_nodes:
+        raise ApiError(413, "problem_too_large", f"{len(doc.network.nodes)} nodes > {settings.max_solve_nodes}",
+                       field="network.nodes")
+    try:
+        problem = doc.to_problem()
+    except ModelError as exc:
+        raise model_error(exc) from exc
+    limit = min(time_limit or settings.time_budget_s, settings.time_budget_s)
+    worker = request.app.state.oneshot
+    name = default_solver_name()
+    try:
+        sched = await asyncio.to_thread(worker.solve, problem, name, limit, limit + settings.kill_grace_s)
+        metrics.oneshot.labels("ok").inc()
+    except (SolveTimeout, SolveFailed) as exc:
+        metrics.oneshot.labels("failed").inc()
+        sched = Schedule(solver=name, status=Status(TerminationCondition.ERROR, str(exc).splitlines()[0][:500]),
+                         objective=None, bound=None, gap=None, wall_seconds=limit, horizon=problem.horizon,
+                         step_minutes=problem.step_minutes, energy_step_kwh=problem.energy_step_kwh)
+    return sched

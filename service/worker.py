@@ -1,0 +1,132 @@
+"""Solves run in a separate, spawned worker process: requests never wait on the CPU-bound solve,
+and a solve that overruns its budget is killed (with its whole process group) and the worker
+restarted on the next call. One persistent worker avoids re-importing cvxpy on every tick."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import multiprocessing as mp
+import os
+import signal
+import threading
+import time
+from typing import Any
+
+from solver_core.problem import Problem
+from solver_core.schedule import Schedule
+
+log = logging.getLogger("service.worker")
+
+
+class SolveTimeout(RuntimeError):
+    """The worker did not answer in time and was killed."""
+
+
+class SolveFailed(RuntimeError):
+    """The solver raised inside the worker."""
+
+
+def _die_with_parent() -> None:
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except Exception:
+        pass
+
+
+def _worker_main(conn: Any) -> None:
+    os.setpgrp()  # own process group: a kill takes the solver's own forked children too
+    _die_with_parent()
+    import traceback
+
+    from solver_core.solvers.registry import solve
+
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        problem, solver, time_limit = msg
+        try:
+            conn.send(("ok", solve(problem, solver, time_limit=time_limit)))
+        except BaseException as exc:  # report, keep serving
+            with contextlib.suppress(Exception):
+                conn.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}"))
+
+
+class SolverWorker:
+    """A spawn-context worker process; `solve` blocks the calling thread (never the event loop)."""
+
+    def __init__(self, name: str = "solver") -> None:
+        self.name = name
+        self._proc: Any = None
+        self._conn: Any = None
+        self._lock = threading.Lock()
+        self.kills = 0
+
+    def start(self) -> None:
+        with self._lock:
+            self._ensure()
+
+    def _ensure(self) -> None:
+        if self._proc is not None and self._proc.is_alive():
+            return
+        ctx = mp.get_context("spawn")
+        parent, child = ctx.Pipe(duplex=True)
+        proc = ctx.Process(target=_worker_main, args=(child,), name=f"evsched-{self.name}", daemon=False)
+        # not daemonic: the exact solver forks its own deadline child; close() and PDEATHSIG end it
+        proc.start()
+        child.close()
+        self._proc, self._conn = proc, parent
+
+    def _kill(self) -> None:
+        proc = self._proc
+        self._proc = None
+        if proc is None:
+            return
+        with contextlib.suppress(Exception):
+            os.killpg(proc.pid, signal.SIGKILL)
+        with contextlib.suppress(Exception):
+            proc.kill()
+        proc.join(5)
+        with contextlib.suppress(Exception):
+            self._conn.close()
+
+    def solve(self, problem: Problem, solver: str, time_limit: float, deadline: float) -> Schedule:
+        """The schedule, or SolveTimeout after `deadline` seconds (the worker is killed)."""
+        with self._lock:
+            self._ensure()
+            t0 = time.monotonic()
+            try:
+                self._conn.send((problem, solver, time_limit))
+                while True:
+                    left = deadline - (time.monotonic() - t0)
+                    if left <= 0:
+                        self.kills += 1
+                        self._kill()
+                        raise SolveTimeout(f"no answer within {deadline:.1f} s; worker killed")
+                    if self._conn.poll(min(left, 0.5)):
+                        tag, payload = self._conn.recv()
+                        break
+                    if not self._proc.is_alive():
+                        self._kill()
+                        raise SolveFailed("solver worker died")
+            except (EOFError, OSError, BrokenPipeError) as exc:
+                self._kill()
+                raise SolveFailed(f"solver worker lost: {exc}") from exc
+        if tag == "error":
+            raise SolveFailed(payload)
+        return payload
+
+    def close(self) -> None:
+        with self._lock:
+            if self._proc is not None and self._proc.is_alive():
+                with contextlib.suppress(Exception):
+                    self._conn.send(None)
+                self._proc.join(2)
+            self._kill()
