@@ -96,6 +96,8 @@ def install_handlers(app: FastAPI) -> None:
                 413: "too_large", 406: "not_acceptable", 415: "unsupported_media_type"}.get(exc.status_code,
                                                                                        "http_error")
         status = exc.status_code if exc.status_code < 500 else 503
+        if status == 400:  # an unparseable body (bad encoding...): reported like invalid JSON, with the field
+            return problem_response(422, "invalid_body", str(exc.detail), "body", instance=request.url.path)
         return problem_response(status, code, str(exc.detail), headers=getattr(exc, "headers", None),
                                 instance=request.url.path)
 

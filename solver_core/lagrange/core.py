@@ -298,7 +298,9 @@ class Engine:
 
         With `capacity`, a station where more cars want to charge than it has plugs serves those who
         would lose most by not charging (ties: `priority`, lower first); the others take their best
-        other move (waiting is always possible), so the plan is feasible.
+        other move (waiting is always possible), so the plan is feasible; a car then also prices its
+        next waiting step at its true increment w_wait*(2*(W0+W)+1). Without, this is the exact best
+        response to the current prices (the subgradient).
         """
         H, E = self.H, self.E
         n = self.n_cars
@@ -365,7 +367,9 @@ class Engine:
                 cs = act[loc]
                 g, nn, ll = self.group_of[cs], node[cs], level[cs]
                 V, P = blk.V, blk.P
-                v_wait[loc] = self.pi[b][g] + V[k + 1, nn, P + ll, g]
+                # with capacity: the car's own next waiting increment, not the linearised price
+                wcost = self.w_wait * (2 * (self.w0[cs] + W[cs]) + 1) if capacity else self.pi[b][g]
+                v_wait[loc] = wcost + V[k + 1, nn, P + ll, g]
                 ep = self.out_pad[nn]
                 valid = ep >= 0
                 e = np.where(valid, ep, 0)
