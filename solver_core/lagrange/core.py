@@ -293,14 +293,15 @@ class Engine:
         return total, vs, us, wst
 
     # ------------------------------------------------------------------ forward simulation
-    def simulate(self, *, capacity: bool, record: bool = False, priority: np.ndarray | None = None) -> SimResult:
+    def simulate(self, *, capacity: bool, record: bool = False, priority: np.ndarray | None = None,
+                 true_wait: bool = False) -> SimResult:
         """Walk every car forward along its best response under the current V.
 
         With `capacity`, a station where more cars want to charge than it has plugs serves those who
         would lose most by not charging (ties: `priority`, lower first); the others take their best
-        other move (waiting is always possible), so the plan is feasible; a car then also prices its
-        next waiting step at its true increment w_wait*(2*(W0+W)+1). Without, this is the exact best
-        response to the current prices (the subgradient).
+        other move (waiting is always possible), so the plan is feasible. With `true_wait` a car prices
+        its next waiting step at its true increment w_wait*(2*(W0+W)+1) instead of the group's price.
+        Without either, this is the exact best response to the current prices (the subgradient).
         """
         H, E = self.H, self.E
         n = self.n_cars
@@ -367,8 +368,7 @@ class Engine:
                 cs = act[loc]
                 g, nn, ll = self.group_of[cs], node[cs], level[cs]
                 V, P = blk.V, blk.P
-                # with capacity: the car's own next waiting increment, not the linearised price
-                wcost = self.w_wait * (2 * (self.w0[cs] + W[cs]) + 1) if capacity else self.pi[b][g]
+                wcost = self.w_wait * (2 * (self.w0[cs] + W[cs]) + 1) if true_wait else self.pi[b][g]
                 v_wait[loc] = wcost + V[k + 1, nn, P + ll, g]
                 ep = self.out_pad[nn]
                 valid = ep >= 0

@@ -164,10 +164,11 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
         improved_lb = not np.isfinite(best.lower) or lower > best.lower + 1e-9 * max(1.0, abs(best.lower))
         if improved_lb:
             best.lower = lower
-        prim = eng.simulate(capacity=True, record=True)
-        best.primal_runs += 1
-        if prim.cost < best.upper:
-            best.upper, best.sim = prim.cost, prim
+        for true_wait in (False, True):  # two cheap primal variants per price vector, keep the best
+            prim = eng.simulate(capacity=True, record=True, true_wait=true_wait)
+            best.primal_runs += 1
+            if prim.cost < best.upper:
+                best.upper, best.sim = prim.cost, prim
         best.iterations += 1
         now = time.perf_counter()
         best.history.append((now - t0, best.lower, best.upper))
@@ -176,7 +177,7 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
         if gap <= target_gap or now + per_iter > deadline or best.iterations >= max_iterations:
             break
         if first and warm_start is None:
-            _init_prices_from(eng, prim)
+            _init_prices_from(eng, best.sim)
             first = False
             continue
         first = False
