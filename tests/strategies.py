@@ -88,7 +88,7 @@ def cars(draw: st.DrawFn, network: Network, index: int, step_minutes: float) -> 
     if any(n.station is not None for n in network.nodes):
         kinds.append(Position.CHARGING)
     kind = draw(st.sampled_from(kinds))
-    floor = draw(st.sampled_from([None, None, 4.0, 8.0]))
+    floor = draw(st.sampled_from([None, None, None, 4.0, 8.0, veh.capacity_kwh]))  # full: may exceed lmax*q
     waited = draw(st.sampled_from([0, 0, 1, 3]))
     if kind is Position.ON_EDGE and network.edges:
         e = draw(st.sampled_from(network.edges))

@@ -63,6 +63,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import cvxpy as cp
@@ -347,23 +348,29 @@ class _Outcome:
 def _run(model: _Model, backend: str, time_limit: float, mip_gap: float) -> _Outcome:
     t0 = time.perf_counter()
     prob = model.problem
-    if backend == "highs":
-        prob.solve(solver=cp.HIGHS, time_limit=float(time_limit), mip_rel_gap=mip_gap, threads=1, random_seed=0)
-    elif backend == "scip":
-        prob.solve(solver=cp.SCIP, scip_params={"limits/time": float(time_limit), "limits/gap": mip_gap,
-                                                "parallel/maxnthreads": 1})
-    else:
-        raise ValueError(f"unknown backend {backend!r}")
+    with warnings.catch_warnings():  # a time-limited run is reported through the status, not a warning
+        warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+        if backend == "highs":
+            prob.solve(solver=cp.HIGHS, time_limit=float(time_limit), mip_rel_gap=mip_gap, threads=1, random_seed=0,
+                       output_flag=False)
+        elif backend == "scip":
+            prob.solve(solver=cp.SCIP, scip_params={"limits/time": float(time_limit), "limits/gap": mip_gap,
+                                                    "parallel/maxnthreads": 1})
+        else:
+            raise ValueError(f"unknown backend {backend!r}")
     elapsed = time.perf_counter() - t0
     value = prob.value
     if value is None or not np.isfinite(value) or any(cv.E.value is None for cv in model.cars):
         return _Outcome(prob.status, None, None, None, elapsed)
     sol = []
     for cv in model.cars:
-        d = {name: np.rint(np.asarray(getattr(cv, name).value, dtype=float)).astype(np.int64)
-             for name in ("E", "bw", "bc", "ba", "xi", "delta", "pos", "eps")}
-        d["dE"] = (np.rint(np.asarray(cv.dE.value)).astype(np.int64) if cv.dE is not None
-                   else np.zeros((cv.T, 0), dtype=np.int64))
+        d: dict[str, np.ndarray] = {}
+        for name in ("E", "bw", "bc", "ba", "xi", "delta", "pos", "eps", "dE"):
+            var = getattr(cv, name)
+            raw = np.zeros((cv.T, 0)) if var is None else np.asarray(var.value, dtype=float)
+            if np.abs(raw - np.rint(raw)).max(initial=0.0) > 1e-5:  # values of no incumbent
+                return _Outcome(prob.status, None, None, None, elapsed)
+            d[name] = np.rint(raw).astype(np.int64)
         sol.append(d)
     bound = None
     stats = prob.solver_stats
@@ -442,6 +449,22 @@ def _path_on_graph(graph: CarGraph, moves: list[tuple[ArcKind, int, int, int]], 
     return CarPath(graph, np.array(arcs, dtype=np.int64))
 
 
+def _paths(disc: Discretisation, setups: list[CarSetup], model: _Model,
+           sol: list[dict[str, np.ndarray]]) -> list[CarPath]:
+    """Each car's solution as a path of its (bound-unpruned) time-node-energy graph."""
+    by_id = {cv.setup.car.id: (cv, s) for cv, s in zip(model.cars, sol, strict=True)}
+    paths: list[CarPath] = []
+    for setup in setups:
+        graph = build_car_graph(disc, setup)
+        if setup.car.id in by_id:
+            cv, s = by_id[setup.car.id]
+            end_node = int(np.argmax(s["pos"][cv.T]))
+            paths.append(_path_on_graph(graph, _moves(cv, s, disc.horizon), end_node))
+        else:  # no decision inside the horizon
+            paths.append(_path_on_graph(graph, [], setup.start_node))
+    return paths
+
+
 def solve_mld(problem: Problem, *, time_limit: float = 60.0, backend: str = "highs", mip_gap: float = 1e-7,
               hard_deadline: bool = True) -> Schedule:
     """Optimal schedule of the paper's big-M MLD model (or the incumbent with bound on time-out)."""
@@ -478,18 +501,12 @@ def solve_mld(problem: Problem, *, time_limit: float = 60.0, backend: str = "hig
         term = TerminationCondition.INFEASIBLE if out.status == cp.INFEASIBLE else TerminationCondition.NO_SOLUTION
         return assemble_schedule(disc, [], unserved, solver=name, status=Status(term, f"cvxpy status {out.status}"),
                                  objective=None, bound=None, wall_seconds=wall, notes=notes)
-    H = disc.horizon
-    by_id = {cv.setup.car.id: (cv, s) for cv, s in zip(model.cars, out.sol, strict=True)}
-    paths: list[CarPath] = []
-    for setup in setups:
-        graph = build_car_graph(disc, setup)
-        if setup.car.id in by_id:
-            cv, s = by_id[setup.car.id]
-            moves = _moves(cv, s, H)
-            end_node = int(np.argmax(s["pos"][cv.T]))
-            paths.append(_path_on_graph(graph, moves, end_node))
-        else:
-            paths.append(_path_on_graph(graph, [], setup.start_node))
+    try:
+        paths = _paths(disc, setups, model, out.sol)
+    except RuntimeError as exc:  # a time-limited run may hold values that are no plan
+        return assemble_schedule(disc, [], unserved, solver=name,
+                                 status=Status(TerminationCondition.NO_SOLUTION, f"cvxpy status {out.status}: {exc}"),
+                                 objective=None, bound=None, wall_seconds=wall, notes=notes)
     optimal = out.status == cp.OPTIMAL
     bound = out.bound if out.bound is not None else (out.value if optimal else None)
     if optimal and (bound is None or out.value - bound <= mip_gap * max(1.0, abs(out.value)) + 1e-6):
