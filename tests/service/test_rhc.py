@@ -1,0 +1,66 @@
+"""solver_core.rhc / simulate: committed steps reproduce the plan; the fallback shifts it."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from solver_core.loaders.json_format import ProblemDoc
+from solver_core.problem import Position
+from solver_core.rhc import RecedingHorizonController, advance, shift_schedule
+from solver_core.simulate import Disturbances, closed_loop
+from solver_core.solvers.registry import solve
+
+EXAMPLE = Path(__file__).resolve().parents[2] / "solver_core" / "data" / "example.json"
+
+
+def _problem(h: int = 12):
+    doc = json.loads(EXAMPLE.read_text())
+    doc["horizon"] = h
+    return ProblemDoc.model_validate(doc).to_problem()
+
+
+def test_closed_loop_arrives_as_planned() -> None:
+    p = _problem()
+    first = solve(p, "exact", time_limit=20)
+    run = closed_loop(p, lambda q: solve(q, "exact", time_limit=20), max_ticks=40)
+    assert not run.violations and not run.remaining
+    for a in run.arrivals:
+        plan = first.plan_of(a.car_id)
+        if plan is not None and plan.arrived:  # planned to arrive inside the first horizon: exactly then
+            assert (a.step, a.energy_kwh) == (plan.arrival_step, plan.arrival_energy_kwh)
+
+
+def test_advance_moves_cars_and_clock() -> None:
+    p = _problem()
+    s = solve(p, "exact", time_limit=20)
+    q = advance(p, s, 3)
+    assert abs(q.start_hour - (p.start_hour + 0.25)) < 1e-9
+    for car in q.cars:
+        tl = s.plan_of(car.id).timeline
+        if tl[3].mode.value == "driving" and tl[3].progress_km > 0:
+            assert car.state.position is Position.ON_EDGE and car.state.edge == tl[3].edge
+    shifted = shift_schedule(s, 2)
+    assert shifted.horizon == 10 and shifted.cars[0].timeline[0].k == 0
+
+
+def test_controller_falls_back_to_stale_plan() -> None:
+    calls = {"n": 0}
+
+    def flaky(problem, limit):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise RuntimeError("solver crashed")
+        return solve(problem, "exact", time_limit=limit)
+
+    ctl = RecedingHorizonController(_problem(), time_budget=20, solve_fn=flaky)
+    assert not ctl.tick().stale
+    r = ctl.tick()
+    assert r.stale and "solver crashed" in r.reason and r.schedule.horizon == 11
+    assert not ctl.tick().stale and ctl.stale_count == 1
+
+
+def test_disturbances_are_absorbed() -> None:
+    run = closed_loop(_problem(), lambda q: solve(q, "exact", time_limit=20), max_ticks=60,
+                      disturbances=Disturbances(energy_noise_kwh=0.3, delay_probability=0.2, seed=3))
+    assert not run.violations and run.ticks > 0
