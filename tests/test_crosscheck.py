@@ -67,10 +67,7 @@ def test_exact_equals_brute_force_and_scip_and_unpruned(problem: Problem) -> Non
     exact = optimal(solve(problem, "exact"))
     brute = optimal(solve_brute(problem))
     assert_same(exact, brute)
-    # Status not asserted for SCIP: exact.py reports a proven SCIP optimum as TIME_LIMIT when the
-    # pruning bound is below it (SCIP's own bound is never read); the objective must still agree.
-    scip = solve(problem, "exact-scip")
-    assert scip.status.is_ok, scip.status
+    scip = optimal(solve(problem, "exact-scip"))
     assert_same(exact, scip)
     unpruned = optimal(solve(problem, "exact", prune=False))
     assert_same(exact, unpruned)

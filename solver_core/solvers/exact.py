@@ -241,10 +241,10 @@ def _schedule_from(prep: Prepared, model: _Model, out: _Outcome, name: str, note
     paths = _paths_or_none(prep, model, out)
     has_plan = paths is not None and out.value is not None and np.isfinite(out.value)
     bound = out.bound
+    if has_plan and out.status == cp.OPTIMAL and bound is None:
+        bound = out.value  # the solver proved it (SCIP's dual bound is not read through cvxpy)
     if fallback is not None:
         bound = fallback.lower if bound is None else max(bound, fallback.lower)
-    if has_plan and out.status == cp.OPTIMAL and bound is None:
-        bound = out.value
     if has_plan and (fallback is None or out.value <= fallback.upper + 1e-9):
         assert paths is not None and out.value is not None
         objective: float = out.value
