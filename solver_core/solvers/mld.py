@@ -70,12 +70,13 @@ import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 
-from solver_core.costtogo import cost_to_go, unreachable_reason
+from solver_core.costtogo import cost_to_go
 from solver_core.deadline import DeadlineExceeded, call_with_deadline
 from solver_core.discretise import EPS, CarSetup, Discretisation, floor_div
 from solver_core.plan import CarPath, assemble_schedule
 from solver_core.problem import Problem
-from solver_core.schedule import Schedule, Status, TerminationCondition, UnservedCar
+from solver_core.schedule import Schedule, Status, TerminationCondition
+from solver_core.solvers.common import split_cars
 from solver_core.timegraph import ArcKind, CarGraph, build_car_graph
 
 
@@ -470,14 +471,7 @@ def solve_mld(problem: Problem, *, time_limit: float = 60.0, backend: str = "hig
     """Optimal schedule of the paper's big-M MLD model (or the incumbent with bound on time-out)."""
     t0 = time.perf_counter()
     disc = Discretisation(problem)
-    unserved: list[UnservedCar] = []
-    setups: list[CarSetup] = []
-    for setup in disc.cars:
-        reason = setup.unserved or unreachable_reason(disc, setup)
-        if reason is not None:
-            unserved.append(UnservedCar(setup.car.id, reason))
-        else:
-            setups.append(setup)
+    setups, unserved = split_cars(disc)
     name = "mld" if backend == "highs" else f"mld-{backend}"
     notes = [f"paper's big-M MLD model, energy step {problem.energy_step_kwh} kWh, backend {backend}"]
     if not setups:
