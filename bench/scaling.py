@@ -22,11 +22,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from solver_core.loaders.json_format import load_problem_json  # noqa: E402
-from solver_core.problem import Car, CarState, Position, Problem  # noqa: E402
-from solver_core.solvers.registry import get_solver  # noqa: E402
+from solver_core.loaders.json_format import load_problem_json
+from solver_core.problem import Car, CarState, Position, Problem
+from solver_core.solvers.registry import get_solver
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "solver_core" / "data" / "example.json"

@@ -18,11 +18,15 @@ def lower_bound_costs(disc: Discretisation, graph: CarGraph) -> np.ndarray:
     """Arc costs such that objective >= station_constant + sum over cars of their path's cost.
 
     Arc costs already hold the linear parts of the quadratic terms (v^2 >= v, (b+W)^2 - b^2 >=
-    (2b+1)W at integers); the station term satisfies C|U - rho S| >= C rho S - C U, so each
-    charging step may lower it by at most C.
+    (2b+1)W at integers); the station term f(U) = |U - rho S| is convex on integers, so
+    f(U) >= f(0) - U * (f(0) - f(1)): each charging step lowers it by at most C*(f(0) - f(1))+.
     """
+    w = disc.weights
+    target = w.preferred_utilisation * disc.chargers
+    credit = w.station_deviation * np.maximum(0.0, target - np.abs(1.0 - target))
     c = graph.cost.copy()
-    c[graph.kind == ArcKind.CHARGE] -= disc.weights.station_deviation
+    ch = graph.kind == ArcKind.CHARGE
+    c[ch] -= credit[graph.node[ch]]
     return c
 
 

@@ -88,9 +88,10 @@ def _build(prep: Prepared, *, quadratic: bool, relax: bool) -> _Model:
     if upairs.size:
         cons.append(U @ x <= cap)
         t = cp.Variable(upairs.size, name="station_dev")
-        target = w.preferred_utilisation * cap
-        cons += [t >= U @ x - target, t >= target - U @ x]
         station_terms = w.station_deviation * cp.sum(t)
+        rows, slope, offset = _deviation_secants(cap, w.preferred_utilisation)
+        sel = sp.csr_matrix((np.ones(rows.size), (np.arange(rows.size), rows)), shape=(rows.size, upairs.size))
+        cons.append(sel @ t >= sp.diags(slope) @ U[rows] @ x + offset)
     used = set(upairs.tolist())
     for s in disc.station_nodes:
         for k in range(H):
@@ -126,6 +127,20 @@ def _build(prep: Prepared, *, quadratic: bool, relax: bool) -> _Model:
         extra += _secant_terms(Wm, x, w.waiting_quadratic, wmax, cons, "waiting")
     objective = cost @ x + station_terms + constant + sum(extra, cp.Constant(0.0))
     return _Model(cp.Problem(cp.Minimize(objective), cons), x, offsets, constant)
+
+
+def _deviation_secants(cap: np.ndarray, rho: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Secants of f(U) = |U - rho*S| between consecutive integers 0..S, one row per (pair, j).
+
+    t >= f(j) + (f(j+1) - f(j)) (U - j) for j < S is exact at integer U and, unlike the two
+    inequalities t >= +-(U - rho*S), also the tightest convex form over integers (for S = 1 and
+    rho = 1/2 it is the constant 1/2, which the plain absolute value lets the LP undercut).
+    """
+    rows = np.concatenate([np.full(int(c), r) for r, c in enumerate(cap)]).astype(np.int64)
+    j = np.concatenate([np.arange(int(c)) for c in cap]).astype(float)
+    target = rho * cap[rows]
+    f0, f1 = np.abs(j - target), np.abs(j + 1 - target)
+    return rows, f1 - f0, f0 - (f1 - f0) * j
 
 
 def _distinct_per_row(row: np.ndarray, group: np.ndarray, n_rows: int) -> np.ndarray:
