@@ -1,6 +1,6 @@
 # evsched service image (not built on the development machine: it has no Docker daemon).
 # Build from the project root:  docker build -f docker/Dockerfile -t evsched .
-# Stage 1 builds wheels of the project and its service extra; stage 2 installs them on a slim base.
+# Stage 1 builds wheels of the project and its dependencies; stage 2 installs them on a slim base.
 FROM python:3.11-slim AS build
 ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
 WORKDIR /src
@@ -8,7 +8,7 @@ COPY pyproject.toml README.md ./
 COPY solver_core ./solver_core
 COPY service ./service
 COPY evsched ./evsched
-RUN pip wheel --wheel-dir /wheels ".[service]"
+RUN pip wheel --wheel-dir /wheels "."
 
 FROM python:3.11-slim AS runtime
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 \
@@ -16,7 +16,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 \
     EVSCHED_CLOCK=accelerated
 RUN useradd --create-home --uid 10001 evsched && mkdir -p /data && chown evsched:evsched /data
 COPY --from=build /wheels /wheels
-RUN pip install --no-index --find-links /wheels "evsched[service]" && rm -rf /wheels
+RUN pip install --no-index --find-links /wheels evsched && rm -rf /wheels
 USER evsched
 WORKDIR /data
 VOLUME ["/data"]
