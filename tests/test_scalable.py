@@ -82,3 +82,14 @@ def test_selection_and_auto(example_problem, data_dir) -> None:  # type: ignore[
     s = solve(example_problem, "auto", time_limit=20)
     assert s.notes[0].startswith("auto: ran exact")
     assert check_schedule(example_problem, s) == []
+
+
+def test_never_worse_than_selfish_and_search_helps(data_dir) -> None:  # type: ignore[no-untyped-def]
+    from solver_core.solvers.selfish import solve_selfish
+
+    p = irish(400, seed=3)
+    s = solve_scalable(p, time_limit=4)
+    _valid(p, s)
+    base = solve_selfish(p)
+    assert s.objective <= base.objective + 1e-6 * abs(base.objective)
+    assert any("vs the selfish plan" in n for n in s.notes)

@@ -29,6 +29,9 @@ from solver_core.discretise import CarSetup, Discretisation, VehicleTables
 from solver_core.vehicle import Vehicle
 
 INF = np.inf
+#: relative rounding of a value read from float32 value tensors (at most 2H roundings of 6e-8 each
+#: along a path); a lower bound computed from them is lowered by this fraction.
+VALUE_RTOL = 2e-5
 
 # decision kinds recorded by the simulation
 K_DRIVE, K_CHARGE, K_WAIT, K_ARRIVE, K_END = 0, 1, 2, 3, 4
@@ -75,8 +78,9 @@ class SimResult:
 class Engine:
     """Value tensors, multipliers and simulations for a set of served cars."""
 
-    def __init__(self, disc: Discretisation, setups: list[CarSetup]) -> None:
+    def __init__(self, disc: Discretisation, setups: list[CarSetup], dtype: type = np.float32) -> None:
         self.disc = disc
+        self.dtype = dtype  # of the value tensors: float32 halves the memory traffic of the DP
         self.setups = setups
         net = disc.network
         w = disc.weights
@@ -92,15 +96,12 @@ class Engine:
         self.tau = disc.edge_steps.astype(np.int64)
         self.head = disc.edge_head
         self.tail = disc.edge_tail
-        # edges sorted by tail for the min-reduction per node
-        self.perm = np.argsort(self.tail, kind="stable")
-        st = self.tail[self.perm]
-        self.out_nodes, self.starts = np.unique(st, return_index=True)
         out = [list(x) for x in net.out_edges]
         dout = max((len(x) for x in out), default=0)
         self.out_pad = np.full((N, max(dout, 1)), -1, dtype=np.int64)
         for n, es in enumerate(out):
             self.out_pad[n, : len(es)] = es
+        self._edge_slots(out)
         # stations: all station nodes (cost term) and the chargeable ones (charge arcs)
         self.st_all = np.array(disc.station_nodes, dtype=np.int64)
         self.S_all = disc.chargers[self.st_all].astype(np.int64) if self.st_all.size else np.zeros(0, np.int64)
@@ -150,6 +151,19 @@ class Engine:
         self._cars_of_block = [np.flatnonzero(self.block_of == b) for b in range(len(self.blocks))]
 
     # ------------------------------------------------------------------ setup
+    def _edge_slots(self, out: list[list[int]]) -> None:
+        """Edge order for the min over out-edges without `reduceat`: nodes sorted by out-degree
+        (descending) as `out_nodes`; slot j lists the j-th out-edge of the first `slot_count[j]` of
+        them, and `perm` concatenates the slots, so each slot is a contiguous block of edges whose
+        tails are a prefix of `out_nodes`."""
+        deg = np.array([len(x) for x in out], dtype=np.int64)
+        order = np.argsort(-deg, kind="stable")
+        self.out_nodes = order[deg[order] > 0]
+        self.slot_count = [int((deg > j).sum()) for j in range(int(deg.max(initial=0)))]
+        self.perm = np.array([out[n][j] for j, c in enumerate(self.slot_count) for n in self.out_nodes[:c]],
+                             dtype=np.int64)
+        self.slot_start = np.concatenate([[0], np.cumsum(self.slot_count)]).astype(np.int64)
+
     def _new_block(self, vehicle: Vehicle) -> Block:
         t = self.disc.tables(vehicle)
         L1 = t.lmax + 1
@@ -165,14 +179,14 @@ class Engine:
         for g, (dest, arr) in enumerate(blk.keys):
             vctg[:, :, g] = cost_to_go(disc, blk.vehicle, dest, arr)
         blk.vctg = vctg
-        blk.V = np.full((H + 1, N, Lp, G), INF)
+        blk.V = np.full((H + 1, N, Lp, G), INF, dtype=self.dtype)
         levels = np.arange(L1)
         ps = self.perm
         blk.base_rows = (self.head[ps] * Lp)[:, None] + P - blk.cons[ps][:, None] + levels[None, :]
         S = self.st_ch.size
-        blk.gmask = [np.zeros((S, L1, 1))]
+        blk.gmask = [np.zeros((S, L1, 1), dtype=self.dtype)]
         for d in range(1, blk.Dmax + 1):
-            m = np.where(blk.gain[self.st_ch] >= d, 0.0, INF)
+            m = np.where(blk.gain[self.st_ch] >= d, 0.0, INF).astype(self.dtype)
             m[:, : blk.lmin] = INF
             blk.gmask.append(m[:, :, None])
         cc = np.full((S, H, blk.Dmax + 1), INF)
@@ -203,12 +217,16 @@ class Engine:
 
     # ------------------------------------------------------------------ backward DP
     def backward(self) -> None:
-        dc = self.drive_costs(self.mu)[self.perm]
+        """Value tensors of every block under the current multipliers."""
+        f = self.dtype
+        dc = self.drive_costs(self.mu)[self.perm].astype(f)
         lam_ch = self.lam[self.ch_to_all] if self.st_ch.size else np.zeros((0, self.H))
         for b, blk in enumerate(self.blocks):
-            self._backward_block(blk, self.pi[b], dc, lam_ch)
+            self._backward_block(blk, self.pi[b].astype(f), dc, (blk.cc + lam_ch[:, :, None]).astype(f))
 
-    def _backward_block(self, blk: Block, pi: np.ndarray, dc: np.ndarray, lam_ch: np.ndarray) -> None:
+    def _backward_block(self, blk: Block, pi: np.ndarray, dc: np.ndarray, chc: np.ndarray) -> None:
+        """One backward pass over the time layers for all groups of `blk`; `chc[s, k, d]` is the priced
+        cost of charging d levels at station row s in step k."""
         H, N = self.H, self.N
         G, L1, P, Lp = blk.G, blk.L1, blk.P, blk.Lp
         V = blk.V
@@ -224,14 +242,17 @@ class Engine:
                 sub = Vk[st]
                 nxt = V[k + 1][st]
                 for d in range(1, blk.Dmax + 1):
-                    add = (blk.cc[:, k, d] + lam_ch[:, k])[:, None, None] + blk.gmask[d]
+                    add = chc[:, k, d][:, None, None] + blk.gmask[d]
                     np.minimum(sub, nxt[:, P + d: P + d + L1, :] + add, out=sub)
                 Vk[st] = sub
             if E:
                 rows = blk.base_rows + (np.minimum(k + tau_s, H) * layer_rows)[:, None]
                 X = np.take(Vflat, rows.ravel(), axis=0).reshape(E, L1, G)
                 X += dc[:, k][:, None, None]
-                D = np.minimum.reduceat(X, self.starts, axis=0)
+                D = X[: self.slot_count[0]]
+                for j in range(1, len(self.slot_count)):
+                    c, a = self.slot_count[j], self.slot_start[j]
+                    np.minimum(D[:c], X[a: a + c], out=D[:c])
                 Vk[self.out_nodes] = np.minimum(Vk[self.out_nodes], D)
             Vk[:, : blk.lmin, :] = INF
             Vk.reshape(-1)[blk.dest_flat] = 0.0
@@ -294,13 +315,14 @@ class Engine:
 
     # ------------------------------------------------------------------ forward simulation
     def simulate(self, *, capacity: bool, record: bool = False, priority: np.ndarray | None = None,
-                 true_wait: bool = False) -> SimResult:
+                 true_wait: bool = False, used: np.ndarray | None = None) -> SimResult:
         """Walk every car forward along its best response under the current V.
 
         With `capacity`, a station where more cars want to charge than it has plugs serves those who
         would lose most by not charging (ties: `priority`, lower first); the others take their best
         other move (waiting is always possible), so the plan is feasible. With `true_wait` a car prices
         its next waiting step at its true increment w_wait*(2*(W0+W)+1) instead of the group's price.
+        `used[s, k]` (station rows of `st_all`) are plugs taken by cars outside this engine.
         Without either, this is the exact best response to the current prices (the subgradient).
         """
         H, E = self.H, self.E
@@ -410,6 +432,8 @@ class Engine:
                 grp_start = np.maximum.accumulate(np.where(first, np.arange(order.size), 0))
                 rank = np.arange(order.size) - grp_start
                 cap = self.disc.chargers[ns]
+                if used is not None:
+                    cap = cap - used[self.st_row[ns], k]
                 denied = wi[order[rank >= cap]]
                 want[denied] = False
             # apply charging

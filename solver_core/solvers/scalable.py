@@ -19,13 +19,24 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from solver_core.costtogo import unreachable_reason
 from solver_core.discretise import Discretisation
 from solver_core.lagrange.assemble import car_paths
-from solver_core.lagrange.core import Engine, SimResult
+from solver_core.lagrange.core import VALUE_RTOL, Engine, SimResult
+from solver_core.lagrange.improve import evaluate, improve, plan_rows
 from solver_core.plan import assemble_schedule
 from solver_core.problem import Problem
-from solver_core.schedule import Schedule, Status, TerminationCondition, UnservedCar
+from solver_core.schedule import Schedule, Status, TerminationCondition
+from solver_core.solvers.common import split_cars
+from solver_core.solvers.selfish import selfish_plan
+
+#: Share of the time left after the selfish start that goes to the local search (the rest: prices).
+SEARCH_SHARE = 0.6
+#: Cars re-planned together by the local search (smaller: better plans, more passes).
+SEARCH_BATCH = 8
+#: Capacity-aware primal simulations run every this many price iterations (the search does better).
+PRIMAL_EVERY = 4
+#: Seconds per car reserved for assembling the schedule after the search.
+FINISH_S_PER_CAR = 4e-4
 
 
 @dataclass
@@ -128,20 +139,57 @@ def _step(eng: Engine, br: SimResult, vs: np.ndarray, us: np.ndarray, wst: np.nd
             eng.pi[b] = eng.pi[b] + t * g_pi[b]
 
 
+def _offer(best: _Best, sim: SimResult) -> None:
+    """Keep `sim` if it is the cheapest plan so far."""
+    best.primal_runs += 1
+    if sim.cost < best.upper:
+        best.upper, best.sim = sim.cost, sim
+
+
+def _gap(best: _Best) -> float:
+    return max(0.0, best.upper - best.lower) / max(1.0, abs(best.upper))
+
+
+def _dual_loop(eng: Engine, best: _Best, t0: float, deadline: float, target_gap: float, max_iterations: int,
+               init_prices: bool) -> None:
+    """Subgradient iterations: each one a backward pass, the dual value (a bound), two capacity-aware
+    primal simulations, and a Polyak step; until `target_gap`, `deadline` or `max_iterations`."""
+    theta, stall = 1.0, 0
+    while True:
+        eng.backward()
+        sub, vs, us, wst = eng.sub_values()
+        cv = eng.car_values()
+        lower = float(cv.sum() - VALUE_RTOL * np.abs(cv).sum()) + sub  # float32 values: rounding margin
+        improved_lb = not np.isfinite(best.lower) or lower > best.lower + 1e-9 * max(1.0, abs(best.lower))
+        best.lower = max(best.lower, lower)
+        if best.iterations % PRIMAL_EVERY == 0:
+            for true_wait in (False, True):  # two cheap primal variants per price vector, keep the best
+                _offer(best, eng.simulate(capacity=True, record=True, true_wait=true_wait))
+        best.iterations += 1
+        now = time.perf_counter()
+        best.history.append((now - t0, best.lower, best.upper))
+        per_iter = (now - t0) / best.iterations
+        if _gap(best) <= target_gap or now + per_iter > deadline or best.iterations >= max_iterations:
+            return
+        if init_prices:
+            assert best.sim is not None
+            _init_prices_from(eng, best.sim)
+            init_prices = False
+            continue
+        stall = 0 if improved_lb else stall + 1
+        if stall >= 3:
+            theta, stall = 0.5 * theta, 0
+        _step(eng, eng.simulate(capacity=False), vs, us, wst, best.upper - lower, theta)
+
+
 def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_start: WarmStart | None = None,
-                         target_gap: float = 0.02, max_iterations: int = 500) -> tuple[Schedule, WarmStart]:
+                         target_gap: float = 0.02, max_iterations: int = 500,
+                         search_share: float = SEARCH_SHARE) -> tuple[Schedule, WarmStart]:
     """`solve_scalable`, also returning the prices for a warm start of the next tick."""
     t0 = time.perf_counter()
-    deadline = t0 + max(0.1, time_limit)
     disc = Discretisation(problem)
-    setups = []
-    unserved: list[UnservedCar] = []
-    for s in disc.cars:
-        reason = s.unserved or unreachable_reason(disc, s)
-        if reason is not None:
-            unserved.append(UnservedCar(s.car.id, reason))
-        else:
-            setups.append(s)
+    setups, unserved = split_cars(disc)
+    deadline = t0 + max(0.1, time_limit - FINISH_S_PER_CAR * len(setups))
     notes = [f"Lagrangian decomposition over {len(setups)} cars, energy step {problem.energy_step_kwh} kWh"]
     if not setups:
         sched = assemble_schedule(disc, [], unserved, solver="scalable",
@@ -151,49 +199,24 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
     eng = Engine(disc, setups)
     notes.append(f"{sum(b.G for b in eng.blocks)} (vehicle, destination) groups in {len(eng.blocks)} vehicle types")
     best = _Best()
+    _offer(best, evaluate(eng, plan_rows(selfish_plan(disc, setups)[1]), np.arange(eng.n_cars)))
+    selfish_cost = best.upper
     if warm_start is not None:
         _apply_warm(eng, warm_start)
         notes.append(f"warm start: prices shifted by {warm_start.shift} steps")
-    theta = 1.0
-    stall = 0
-    first = True
-    while True:
-        eng.backward()
-        sub, vs, us, wst = eng.sub_values()
-        lower = float(eng.car_values().sum()) + sub
-        improved_lb = not np.isfinite(best.lower) or lower > best.lower + 1e-9 * max(1.0, abs(best.lower))
-        if improved_lb:
-            best.lower = lower
-        for true_wait in (False, True):  # two cheap primal variants per price vector, keep the best
-            prim = eng.simulate(capacity=True, record=True, true_wait=true_wait)
-            best.primal_runs += 1
-            if prim.cost < best.upper:
-                best.upper, best.sim = prim.cost, prim
-        best.iterations += 1
-        now = time.perf_counter()
-        best.history.append((now - t0, best.lower, best.upper))
-        gap = max(0.0, best.upper - best.lower) / max(1.0, abs(best.upper))
-        per_iter = (now - t0) / best.iterations
-        if gap <= target_gap or now + per_iter > deadline or best.iterations >= max_iterations:
-            break
-        if first and warm_start is None:
-            _init_prices_from(eng, best.sim)
-            first = False
-            continue
-        first = False
-        if not improved_lb:
-            stall += 1
-            if stall >= 3:
-                theta *= 0.5
-                stall = 0
-        else:
-            stall = 0
-        br = eng.simulate(capacity=False)
-        _step(eng, br, vs, us, wst, best.upper - lower, theta)
+    dual_end = deadline - search_share * (deadline - time.perf_counter())
+    _dual_loop(eng, best, t0, dual_end, target_gap, max_iterations, init_prices=warm_start is None)
+    accepted = 0
+    if _gap(best) > target_gap:
+        assert best.sim is not None
+        searched, accepted = improve(eng, best.sim, deadline, batch=SEARCH_BATCH)
+        _offer(best, searched)
+    gap = _gap(best)
+    notes.append(f"plan {best.upper - selfish_cost:+.2f} vs the selfish plan (its start); local search "
+                 f"accepted {accepted} group re-plans")
     assert best.sim is not None
     paths = car_paths(eng, best.sim)
     wall = time.perf_counter() - t0
-    gap = max(0.0, best.upper - best.lower) / max(1.0, abs(best.upper))
     term = TerminationCondition.OPTIMAL if gap <= 1e-9 else TerminationCondition.TIME_LIMIT
     msg = (f"gap {gap:.4%} after {best.iterations} price iterations"
            + ("" if gap <= target_gap else f" (target {target_gap:.2%} not reached)"))

@@ -18,13 +18,13 @@ import time
 
 import numpy as np
 
-from solver_core.costtogo import unreachable_reason
-from solver_core.discretise import Discretisation
+from solver_core.discretise import CarSetup, Discretisation
 from solver_core.lagrange.assemble import car_paths
 from solver_core.lagrange.core import K_ARRIVE, K_CHARGE, K_DRIVE, K_END, K_WAIT, Engine, SimResult
 from solver_core.plan import assemble_schedule
 from solver_core.problem import Problem
-from solver_core.schedule import Schedule, Status, TerminationCondition, UnservedCar
+from solver_core.schedule import Schedule, Status, TerminationCondition
+from solver_core.solvers.common import split_cars
 
 
 def _own_plans(eng: Engine) -> list[list[tuple[int, int]]]:
@@ -119,26 +119,24 @@ def _fcfs(eng: Engine, plans: list[list[tuple[int, int]]]) -> SimResult:
                      W=np.zeros(n, dtype=np.int64), cost=float("nan"), decisions=decisions)
 
 
+def selfish_plan(disc: Discretisation, setups: list[CarSetup]) -> tuple[Engine, SimResult]:
+    """The engine (float64 values: exact ties, so the baseline is reproducible) and the realised
+    decisions of the selfish baseline (only `decisions` of the result is filled)."""
+    eng = Engine(disc, setups, dtype=np.float64)
+    return eng, _fcfs(eng, _own_plans(eng))
+
+
 def solve_selfish(problem: Problem, *, time_limit: float = 60.0) -> Schedule:
     """Each car's lone cheapest plan, played out with first-come-first-served station queues."""
     t0 = time.perf_counter()
     disc = Discretisation(problem)
-    setups = []
-    unserved: list[UnservedCar] = []
-    for s in disc.cars:
-        reason = s.unserved or unreachable_reason(disc, s)
-        if reason is not None:
-            unserved.append(UnservedCar(s.car.id, reason))
-        else:
-            setups.append(s)
+    setups, unserved = split_cars(disc)
     notes = ["selfish: each car's lone cheapest plan, first-come-first-served queues at stations"]
     status = Status(TerminationCondition.OPTIMAL, "baseline (no optimality claim for the fleet)")
     if not setups:
         return assemble_schedule(disc, [], unserved, solver="selfish", status=status, objective=None, bound=None,
                                  wall_seconds=time.perf_counter() - t0, notes=notes)
-    eng = Engine(disc, setups)
-    plans = _own_plans(eng)
-    sim = _fcfs(eng, plans)
+    eng, sim = selfish_plan(disc, setups)
     paths = car_paths(eng, sim)
     sched = assemble_schedule(disc, paths, unserved, solver="selfish", status=status, objective=None, bound=None,
                               wall_seconds=time.perf_counter() - t0, notes=notes)

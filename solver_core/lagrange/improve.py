@@ -1,0 +1,162 @@
+"""True cost of a set of decisions, and a local search that re-plans one group of cars at a time.
+
+A plan is the decision rows of a simulation (car, k, kind, arg, node, level; `SimResult.decisions`).
+`evaluate` prices them exactly as `Engine.simulate` does. `improve` takes each (vehicle, destination)
+group in turn, removes its cars, and re-plans them by one small backward pass against the other
+cars' real marginal costs (congestion w(2v+1) per step, the station deviation increment, no plug
+where the others fill the station) and a forward walk that keeps every station within capacity; the
+new plans replace the old ones only if the true aggregate cost falls, so the result is never worse.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from solver_core.lagrange.core import INF, K_CHARGE, K_DRIVE, K_END, K_WAIT, Engine, SimResult
+
+
+def plan_rows(sim: SimResult) -> np.ndarray:
+    """The decisions of `sim` as one (m, 6) int array."""
+    if not sim.decisions:
+        return np.zeros((0, 6), dtype=np.int64)
+    return np.stack([np.concatenate([d[i] for d in sim.decisions]) for i in range(6)], axis=1).astype(np.int64)
+
+
+def _terminal(eng: Engine, cars: np.ndarray, nodes: np.ndarray, levels: np.ndarray) -> np.ndarray:
+    """Cost-to-go of each car at (node, level)."""
+    out = np.zeros(cars.size)
+    for b, blk in enumerate(eng.blocks):
+        sel = eng.block_of[cars] == b
+        if sel.any():
+            out[sel] = blk.vctg[nodes[sel], levels[sel], eng.group_of[cars[sel]]]
+    return out
+
+
+def evaluate(eng: Engine, rows: np.ndarray, cars: np.ndarray) -> SimResult:
+    """Separable cost, edge and station counts, and waiting of `cars` under the decision `rows` (theirs
+    only); `cost` is the aggregate objective when `cars` are all the cars."""
+    H, n = eng.H, eng.n_cars
+    car, k, kind, arg, node, level = rows.T
+    sep = np.zeros(n)
+    dv = np.zeros((eng.E, H + 1))
+    U = np.zeros((eng.st_all.size, H), dtype=np.int64)
+    ent = cars[eng.entry_edge[cars] >= 0]
+    es = eng.entry_steps[ent]
+    inside = np.minimum(es, H)
+    sep[ent] += eng.vot * inside + eng.du * (es - inside)
+    np.add.at(dv, (eng.entry_edge[ent], np.zeros(ent.size, dtype=np.int64)), 1)
+    np.add.at(dv, (eng.entry_edge[ent], inside), -1)
+    over = ent[es > H]
+    sep[over] += _terminal(eng, over, eng.start_node[over], eng.start_level[over])
+    d = kind == K_DRIVE
+    c, e, kk = car[d], arg[d], k[d]
+    np.add.at(sep, c, eng.drive_costs(None)[e, kk])
+    np.add.at(dv, (e, kk), 1)
+    np.add.at(dv, (e, np.minimum(kk + eng.tau[e], H)), -1)
+    past = kk + eng.tau[e] > H
+    cons = np.zeros(c.size, dtype=np.int64)
+    for b, blk in enumerate(eng.blocks):
+        sel = eng.block_of[c] == b
+        cons[sel] = blk.cons[e[sel]]
+    np.add.at(sep, c[past], _terminal(eng, c[past], eng.head[e[past]], (level[d] - cons)[past]))
+    ch = kind == K_CHARGE
+    c, nn, kk, dd = car[ch], node[ch], k[ch], arg[ch]
+    for b, blk in enumerate(eng.blocks):
+        sel = eng.block_of[c] == b
+        np.add.at(sep, c[sel], blk.cc[eng.ch_row[nn[sel]], kk[sel], dd[sel]])
+    np.add.at(U, (eng.st_row[nn], kk), 1)
+    end = kind == K_END
+    np.add.at(sep, car[end], _terminal(eng, car[end], node[end], level[end]))
+    W = np.bincount(car[kind == K_WAIT], minlength=n).astype(np.int64)
+    v = np.cumsum(dv, axis=1)[:, :H]
+    res = SimResult(sep=sep, v=v, U=U, W=W, cost=0.0, decisions=[tuple(rows.T.copy())])
+    res.cost = aggregate_cost(eng, res)
+    return res
+
+
+def aggregate_cost(eng: Engine, r: SimResult) -> float:
+    """The objective of separable costs, counts and waiting in `r`."""
+    cost = float(r.sep.sum()) + eng.w_cong * float((r.v**2).sum())
+    if eng.st_all.size:
+        cost += eng.C * float(np.abs(r.U - eng.rho * eng.S_all[:, None]).sum())
+    return cost + eng.w_wait * float(((eng.w0 + r.W) ** 2 - eng.w0**2).sum())
+
+
+def _wait_price(eng: Engine, waited: np.ndarray) -> float:
+    """One waiting step's true increment w(2W+1), averaged over cars that have waited `waited` steps."""
+    return eng.w_wait * (1.0 + 2.0 * float(waited.mean()))
+
+
+@dataclass
+class _Group:
+    cars: np.ndarray  # indices in the main engine
+    sub: Engine | None = None  # an engine over these cars only (built on first use)
+
+
+def _groups(eng: Engine, batch: int, W: np.ndarray) -> list[_Group]:
+    """Cars of one (vehicle, destination) group, in batches of at most `batch` cars of similar waiting
+    `W` (so one waiting price fits the batch)."""
+    keys = eng.block_of * (1 + int(eng.group_of.max(initial=0))) + eng.group_of
+    out = []
+    for key in np.unique(keys):
+        cars = np.flatnonzero(keys == key)
+        cars = cars[np.argsort(W[cars], kind="stable")]
+        out += [_Group(np.sort(part)) for part in np.array_split(cars, -(-cars.size // batch))]
+    return out
+
+
+def _replan(eng: Engine, grp: _Group, others: SimResult, wait_price: float) -> np.ndarray:
+    """Decision rows (main car indices) of the group re-planned against the others' marginal costs."""
+    if grp.sub is None:
+        grp.sub = Engine(eng.disc, [eng.setups[c] for c in grp.cars])
+    sub = grp.sub
+    sub.mu = eng.w_cong * (2.0 * others.v + 1.0)
+    if eng.st_all.size:
+        target = eng.rho * eng.S_all[:, None]
+        sub.lam = eng.C * (np.abs(others.U + 1 - target) - np.abs(others.U - target))
+        sub.lam[eng.S_all[:, None] <= others.U] = INF
+    for p in sub.pi:
+        p[:] = wait_price
+    sub.backward()
+    res = sub.simulate(capacity=True, record=True, true_wait=True, used=others.U)
+    rows = plan_rows(res)
+    rows[:, 0] = grp.cars[rows[:, 0]]
+    return rows
+
+
+def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3,
+            batch: int = 1_000_000) -> tuple[SimResult, int]:
+    """Sweeps of group re-planning on `plan` until no group improves or `deadline`; (plan, accepted)."""
+    rows = plan_rows(plan)
+    cur = evaluate(eng, rows, np.arange(eng.n_cars))
+    groups = _groups(eng, batch, cur.W)
+    accepted = 0
+    for _ in range(max_sweeps):
+        gained = False
+        for grp in sorted(groups, key=lambda g: -float(cur.W[g.cars].sum())):
+            if time.perf_counter() > deadline:
+                return cur, accepted
+            mine = np.isin(rows[:, 0], grp.cars)
+            own = evaluate(eng, rows[mine], grp.cars)
+            others = SimResult(sep=cur.sep - own.sep, v=cur.v - own.v, U=cur.U - own.U, W=cur.W - own.W,
+                               cost=0.0, decisions=[])
+            w0 = eng.w0[grp.cars]
+            for price in {_wait_price(eng, w0), _wait_price(eng, w0 + own.W[grp.cars])}:
+                new_rows = _replan(eng, grp, others, price)
+                new = evaluate(eng, new_rows, grp.cars)
+                cand = SimResult(sep=others.sep + new.sep, v=others.v + new.v, U=others.U + new.U,
+                                 W=others.W + new.W, cost=0.0, decisions=[])
+                cand.cost = aggregate_cost(eng, cand)
+                if cand.cost < cur.cost - 1e-9 * max(1.0, abs(cur.cost)):
+                    rows = np.concatenate([rows[~mine], new_rows])
+                    cand.decisions = [tuple(rows.T.copy())]
+                    cur = cand
+                    accepted += 1
+                    gained = True
+                    break
+        if not gained:
+            break
+    return cur, accepted
