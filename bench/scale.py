@@ -89,7 +89,8 @@ def run(solver: str, problem: Problem, time_limit: float, repeats: int, hard: fl
 
 
 def warm_measure(network: str, n_cars: int, seed: int, time_limit: float, repeats: int) -> dict[str, Any]:
-    """Cold vs warm solve of the next tick (advanced one step, 2 % more cars)."""
+    """Cold vs warm solve of the next tick (advanced one step, 2 % more cars): the cold solve runs its
+    budget; the warm one stops as soon as it certifies the cold solve's gap (time to equal quality)."""
     from solver_core.rhc import advance
     from solver_core.solvers.scalable import solve_scalable, solve_scalable_state
 
@@ -106,7 +107,7 @@ def warm_measure(network: str, n_cars: int, seed: int, time_limit: float, repeat
         sc = solve_scalable(p1, time_limit=time_limit)
         cold.append((time.perf_counter() - t, sc.gap))
         t = time.perf_counter()
-        sw = solve_scalable(p1, time_limit=time_limit, warm_start=ws.shifted(1))
+        sw = solve_scalable(p1, time_limit=time_limit, warm_start=ws.shifted(1), target_gap=sc.gap)
         warm.append((time.perf_counter() - t, sw.gap))
     ok = not check_schedule(p1, sw) and not check_schedule(p1, sc)
     tc = statistics.median(x[0] for x in cold)
@@ -123,6 +124,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--time-limit", type=float, default=15.0, help="scalable/selfish budget per solve (s)")
+    ap.add_argument("--time-limits", nargs="+", type=float, default=None,
+                    help="budget per entry of --cars (overrides --time-limit), e.g. 5 5 5 5 15")
     ap.add_argument("--exact-limit", type=float, default=120.0)
     ap.add_argument("--exact-max-cars", type=int, default=10)
     ap.add_argument("--warm", action="store_true", help="also measure the warm-started re-solve")
@@ -134,9 +137,10 @@ def main(argv: list[str] | None = None) -> int:
     jobs = [(net, n, solver) for net in args.networks for n in args.cars for solver in args.solvers
             if not (solver == "exact" and n > args.exact_max_cars)]
     rows: list[dict[str, Any]] = []
+    budget = dict(zip(args.cars, args.time_limits or [args.time_limit] * len(args.cars), strict=True))
     for net, n, solver in tqdm(jobs, desc="bench", unit="solve"):
         p = SCENARIOS[net](n, args.seed)
-        limit = args.exact_limit if solver == "exact" else args.time_limit
+        limit = args.exact_limit if solver == "exact" else budget[n]
         reps = 1 if solver == "exact" else args.repeats
         r = run(solver, p, limit, reps, limit + 60.0)
         rows.append(dict(network=net, cars=n, solver=solver, **r))
@@ -149,7 +153,8 @@ def main(argv: list[str] | None = None) -> int:
     _plot(rows, out / "scale.png")
     if args.warm:
         for net in args.networks:
-            r = warm_measure(net, args.warm_cars, args.seed, args.time_limit, args.repeats)
+            r = warm_measure(net, args.warm_cars, args.seed, budget.get(args.warm_cars, args.time_limit),
+                             args.repeats)
             print(f"\nwarm start ({net}, {r['cars']} cars, next tick): cold {r['cold_s']:.2f} s (gap "
                   f"{r['cold_gap']:.2%}), warm {r['warm_s']:.2f} s (gap {r['warm_gap']:.2%}), ratio "
                   f"{r['ratio']:.2f}, plans valid: {r['valid']}")

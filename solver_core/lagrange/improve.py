@@ -127,9 +127,10 @@ def _replan(eng: Engine, grp: _Group, others: SimResult, wait_price: float) -> n
     return rows
 
 
-def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3,
-            batch: int = 1_000_000) -> tuple[SimResult, int]:
-    """Sweeps of group re-planning on `plan` until no group improves or `deadline`; (plan, accepted)."""
+def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, batch: int = 1_000_000,
+            good_enough: float = -np.inf) -> tuple[SimResult, int]:
+    """Sweeps of group re-planning on `plan` until no group improves, `deadline`, or a cost at most
+    `good_enough`; returns (plan, accepted re-plans)."""
     rows = plan_rows(plan)
     cur = evaluate(eng, rows, np.arange(eng.n_cars))
     groups = _groups(eng, batch, cur.W)
@@ -137,7 +138,7 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3,
     for _ in range(max_sweeps):
         gained = False
         for grp in sorted(groups, key=lambda g: -float(cur.W[g.cars].sum())):
-            if time.perf_counter() > deadline:
+            if time.perf_counter() > deadline or cur.cost <= good_enough:
                 return cur, accepted
             mine = np.isin(rows[:, 0], grp.cars)
             own = evaluate(eng, rows[mine], grp.cars)

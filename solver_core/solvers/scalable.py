@@ -1,14 +1,16 @@
 """Scalable solver: Lagrangian decomposition over cars with a certified gap (docs/model.md semantics).
 
+0. Start from the selfish baseline's realised plan (solver_core.solvers.selfish), so the result is
+   never worse than selfish.
 1. Relax the coupling (station capacity and deviation, congestion, waiting) with copy variables and
    multipliers (see `solver_core.lagrange.core`). Each car's best response is a shortest path in its
-   time-node-energy graph; cars sharing (vehicle, destination, arrival level) share one value tensor,
-   computed by a backward DP vectorised over time layers x nodes x levels x groups.
-2. Dual value = sum of best responses + copy sub-problem minima: a valid lower bound at any prices.
-   Prices move by Polyak subgradient steps towards the best plan's cost.
-3. Primal: a forward simulation of all cars under the current prices where each over-demanded
-   station serves the cars that lose most without it and the others take their next best move
-   (waiting is always possible), so every plan respects capacity. The best plan is kept (anytime).
+   time-node-energy graph; cars sharing (vehicle, destination, arrival level) share one float32
+   value tensor, computed by a backward DP vectorised over layers x nodes x levels x groups.
+2. Dual value = sum of best responses + copy sub-problem minima (less a float32 rounding margin): a
+   valid lower bound at any prices. Prices move by Polyak subgradient steps towards the best plan.
+3. Primal: capacity-aware forward simulations under the prices now and then, then a local search
+   (`solver_core.lagrange.improve`) that re-plans small batches of cars against the others' real
+   marginal costs and keeps only improvements. Every plan respects capacity; the best is kept.
 4. Warm start: prices of the previous tick, shifted by the steps the state advanced.
 """
 
@@ -36,7 +38,7 @@ SEARCH_BATCH = 8
 #: Capacity-aware primal simulations run every this many price iterations (the search does better).
 PRIMAL_EVERY = 4
 #: Seconds per car reserved for assembling the schedule after the search.
-FINISH_S_PER_CAR = 4e-4
+FINISH_S_PER_CAR = 5e-4
 
 
 @dataclass
@@ -209,7 +211,8 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
     accepted = 0
     if _gap(best) > target_gap:
         assert best.sim is not None
-        searched, accepted = improve(eng, best.sim, deadline, batch=SEARCH_BATCH)
+        searched, accepted = improve(eng, best.sim, deadline, batch=SEARCH_BATCH,
+                                     good_enough=best.lower / (1.0 - target_gap) if target_gap < 1 else np.inf)
         _offer(best, searched)
     gap = _gap(best)
     notes.append(f"plan {best.upper - selfish_cost:+.2f} vs the selfish plan (its start); local search "
