@@ -1,11 +1,11 @@
 """Exact solver: the aggregate-cost model on the cars' time-node-energy graphs, in cvxpy.
 
 Variables: one binary per arc (each car's plan is a unit flow from source to sink). Coupling:
-station capacity (cars charging <= chargers), station deviation C*|U - rho*S| (two inequalities),
-congestion w*v^2 per edge and step, waiting w*((W0+W)^2 - W0^2) per car.
+station capacity (cars charging <= chargers), station deviation C*|U - rho*S| (secants between
+consecutive integers), congestion w*v^2 per edge and step, waiting w*((W0+W)^2 - W0^2) per car.
 
 - backend "highs" (default): an MILP; the quadratics on integer counts are made exact-linear by
-  secant cuts of v^2 - v at consecutive integers (exact at every integer point).
+  their piecewise-linear interpolation at consecutive integers (increment variables priced 2j).
 - backend "scip": the same model with the quadratics kept (MIQP, solved by SCIP via pyscipopt).
 Both must give the same optimum; their relaxations differ.
 """
@@ -123,8 +123,8 @@ def _build(prep: Prepared, *, quadratic: bool, relax: bool) -> _Model:
         if wait.size and w.waiting_quadratic > 0:
             extra.append(w.waiting_quadratic * (cp.sum_squares(Wm @ x + w0) - float(np.sum(w0**2))))
     else:
-        extra += _secant_terms(V, x, w.congestion_quadratic, vmax, cons, "congestion")
-        extra += _secant_terms(Wm, x, w.waiting_quadratic, wmax, cons, "waiting")
+        extra += _excess_terms(V, x, w.congestion_quadratic, vmax, cons, "congestion")
+        extra += _excess_terms(Wm, x, w.waiting_quadratic, wmax, cons, "waiting")
     objective = cost @ x + station_terms + constant + sum(extra, cp.Constant(0.0))
     return _Model(cp.Problem(cp.Minimize(objective), cons), x, offsets, constant)
 
@@ -151,25 +151,25 @@ def _distinct_per_row(row: np.ndarray, group: np.ndarray, n_rows: int) -> np.nda
     return np.bincount(pairs[0], minlength=n_rows)
 
 
-def _secant_terms(M: sp.csr_matrix, x: cp.Variable, weight: float, cmax: np.ndarray,
+def _excess_terms(M: sp.csr_matrix, x: cp.Variable, weight: float, cmax: np.ndarray,
                   cons: list[cp.Constraint], name: str) -> list[cp.Expression]:
-    """weight * sum_r (c_r^2 - c_r) with c_r = M_r x, exact at integer c_r by secant cuts.
+    """weight * sum_r (c_r^2 - c_r) with c_r = M_r x, exact at integer c_r.
 
     With a base count b (waiting done earlier), (b+c)^2 - b^2 = (2b+1)c + (c^2 - c): the linear
-    part is in the arc costs, this adds the convex rest, whose secant through the integers j and
-    j+1 is 2j*c - j^2 - j. Rows that can hold at most one unit need none.
+    part is in the arc costs; this adds the convex rest as increments: c_r <= 1 + sum_j u_rj with
+    0 <= u_rj <= 1 priced 2j (j = 1..cmax-1); the cheapest fill gives sum_{j<c} 2j = c^2 - c. One
+    row per count (the secant form needs cmax - 1 rows, each repeating all arcs of the count).
     """
     rows = np.flatnonzero(cmax >= 2)
     if rows.size == 0 or weight <= 0:
         return []
-    s = cp.Variable(rows.size, nonneg=True, name=f"{name}_excess")
-    r_idx = np.concatenate([np.full(int(cmax[r]) - 1, r) for r in rows])
-    j = np.concatenate([np.arange(1, int(cmax[r])) for r in rows]).astype(float)
-    s_idx = np.concatenate([np.full(int(cmax[r]) - 1, i) for i, r in enumerate(rows)])
-    G = sp.diags(2.0 * j) @ M[r_idx]
-    S = sp.csr_matrix((np.ones(j.size), (np.arange(j.size), s_idx)), shape=(j.size, rows.size))
-    cons.append(G @ x - S @ s <= j * j + j)
-    return [weight * cp.sum(s)]
+    width = (cmax[rows] - 1).astype(np.int64)
+    u = cp.Variable(int(width.sum()), nonneg=True, name=f"{name}_excess")
+    owner = np.repeat(np.arange(rows.size), width)
+    j = (np.arange(owner.size) - np.repeat(np.cumsum(width) - width, width) + 1).astype(float)
+    S = sp.csr_matrix((np.ones(owner.size), (owner, np.arange(owner.size))), shape=(rows.size, owner.size))
+    cons += [M[rows] @ x - S @ u <= 1.0, u <= 1.0]
+    return [weight * (2.0 * j) @ u]
 
 
 @dataclass
