@@ -6,9 +6,12 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import time
 import traceback
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar
+
+T = TypeVar("T")
 
 
 class DeadlineExceeded(RuntimeError):
@@ -55,3 +58,16 @@ def call_with_deadline(fn: Callable[[], Any], seconds: float) -> Any:
     if tag == "error":
         raise RuntimeError(payload)
     return payload
+
+
+def solve_within(run: Callable[[float], T], time_limit: float, started: float, *, hard: bool = True) -> T:
+    """run(solver_seconds) so that the call ends near `time_limit` seconds after `started`.
+
+    The solver gets 85 % of what is left as its own limit (it may overrun it: HiGHS does while
+    presolving or cutting); with `hard` the child is killed 2 s after the budget.
+    """
+    remaining = max(0.5, time_limit - (time.perf_counter() - started))
+    solver_seconds = max(0.3, 0.85 * remaining)
+    if not hard:
+        return run(solver_seconds)
+    return call_with_deadline(lambda: run(solver_seconds), remaining + 2.0)

@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from solver_core.bounds import Bounds, prune_by_bounds
-from solver_core.deadline import DeadlineExceeded, call_with_deadline
+from solver_core.deadline import DeadlineExceeded, solve_within
 from solver_core.plan import CarPath, assemble_schedule, path_from_flow
 from solver_core.problem import Problem
 from solver_core.schedule import Schedule, Status, TerminationCondition
@@ -228,12 +228,8 @@ def solve_exact(problem: Problem, *, backend: str = "highs", time_limit: float =
         prep.graphs = fallback.graphs
         notes.append(f"pruned arcs {fallback.arcs_before} -> {fallback.arcs_after}")
     model = _build(prep, quadratic=(backend == "scip"), relax=False)
-    remaining = max(1.0, time_limit - (time.perf_counter() - t0))
     try:
-        if hard_deadline:
-            out = call_with_deadline(lambda: _run(model, backend, remaining, mip_gap), remaining + 5.0)
-        else:
-            out = _run(model, backend, remaining, mip_gap)
+        out = solve_within(lambda limit: _run(model, backend, limit, mip_gap), time_limit, t0, hard=hard_deadline)
     except DeadlineExceeded as exc:
         out = _Outcome(f"killed: {exc}", None, None, None, time.perf_counter() - t0)
     return _schedule_from(prep, model, out, name, notes, t0, mip_gap, fallback)

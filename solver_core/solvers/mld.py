@@ -71,7 +71,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from solver_core.costtogo import cost_to_go
-from solver_core.deadline import DeadlineExceeded, call_with_deadline
+from solver_core.deadline import DeadlineExceeded, solve_within
 from solver_core.discretise import EPS, CarSetup, Discretisation, floor_div
 from solver_core.plan import CarPath, assemble_schedule
 from solver_core.problem import Problem
@@ -480,12 +480,8 @@ def solve_mld(problem: Problem, *, time_limit: float = 60.0, backend: str = "hig
                                  bound=None, wall_seconds=time.perf_counter() - t0, notes=notes)
     model = _build(disc, setups, quadratic=(backend == "scip"))
     notes.append("big-M: " + ", ".join(f"{k}={v:g}" for k, v in sorted(model.big_m.items())))
-    remaining = max(1.0, time_limit - (time.perf_counter() - t0))
     try:
-        if hard_deadline:
-            out = call_with_deadline(lambda: _run(model, backend, remaining, mip_gap), remaining + 5.0)
-        else:
-            out = _run(model, backend, remaining, mip_gap)
+        out = solve_within(lambda limit: _run(model, backend, limit, mip_gap), time_limit, t0, hard=hard_deadline)
     except DeadlineExceeded as exc:
         return assemble_schedule(disc, [], unserved, solver=name,
                                  status=Status(TerminationCondition.NO_SOLUTION, f"killed: {exc}"), objective=None,
