@@ -90,3 +90,13 @@ def test_loader_error_for_missing_file(tmp_path) -> None:
     with pytest.raises(LoaderError) as info:
         load_problem_json(tmp_path / "none.json")
     assert "file not found" in str(info.value)
+
+
+def test_published_schema_files_are_current() -> None:
+    """docs/schema/*.schema.json are what `evsched schema KIND` prints (regenerate them if not)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "docs" / "schema"
+    for kind in ("problem", "schedule", "network"):
+        published = json.loads((root / f"{kind}.schema.json").read_text())
+        assert published == json_schema(kind), f"regenerate: evsched schema {kind} > docs/schema/{kind}.schema.json"
