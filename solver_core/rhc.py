@@ -2,8 +2,8 @@
 
 `advance(problem, schedule, steps)` is the pure state update the loop (and the closed-loop
 simulator) applies after each solve; `RecedingHorizonController` wraps one full tick: solve with a
-time budget, check, fall back to the previous plan shifted by one step (marked stale) when the
-solve fails, commit, advance. Nothing here imports `service`.
+time budget, check, fall back to the previous plan shifted by the steps committed from it (marked
+stale) when the solve fails, commit, advance. Nothing here imports `service`.
 
 Energy on an edge. The model books an edge's consumption on arrival at its head and a re-solve
 of a car observed part-way along an edge charges it ceil(remaining_km * consumption / q) levels
@@ -16,18 +16,20 @@ can round differently and is not used for that reason).
 
 from __future__ import annotations
 
-import importlib
 import logging
 import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
+from solver_core.check import check_schedule
+from solver_core.costs import CostWeights
 from solver_core.discretise import ceil_div, floor_div
 from solver_core.problem import Car, CarState, Position, Problem
 from solver_core.schedule import (
     CarPlan,
     ChargingSlot,
+    CostBreakdown,
     Mode,
     RouteStop,
     Schedule,
@@ -113,8 +115,7 @@ def _arrival_level_on_edge(plan: CarPlan, k: int, q: float) -> int:
     """The level the plan has when the drive containing step k reaches its head node."""
     tl = plan.timeline
     edge = tl[k].edge
-    j = k
-    j += 1
+    j = k + 1
     while j < len(tl) and tl[j].mode is Mode.DRIVING and tl[j].edge == edge and tl[j].progress_km > 1e-9:
         j += 1
     if j < len(tl):
@@ -170,11 +171,42 @@ def advance(problem: Problem, schedule: Schedule, steps: int = 1) -> Problem:
     return advance_detailed(problem, schedule, steps).problem
 
 
-def shift_schedule(schedule: Schedule, steps: int = 1, *, reason: str = "stale") -> Schedule:
+def reprice_stale(schedule: Schedule, keep: set[str] | None = None,
+                  weights: CostWeights | None = None) -> Schedule:
+    """A stale plan restricted to the cars in `keep` (all when None), with its summary made consistent.
+
+    Station occupancy is recounted from the kept cars' timelines, `costs` is the sum of the kept
+    cars' (previous) costs plus the station term of the recounted occupancy (with `weights`, else
+    the defaults), and `objective` is None: no solver optimised this plan.
+    """
+    cars = [p for p in schedule.cars if keep is None or p.car_id in keep]
+    w = weights or CostWeights()
+    H = schedule.horizon
+    stations: list[StationOccupancy] = []
+    total = CostBreakdown()
+    for p in cars:
+        total.add(p.cost)
+    total.station = 0.0
+    for occ in schedule.stations:
+        counts = [0] * H
+        for p in cars:
+            for st in p.timeline[:H]:
+                if st.mode is Mode.CHARGING and st.node == occ.station and 0 <= st.k < H:
+                    counts[st.k] += 1
+        stations.append(StationOccupancy(occ.station, occ.chargers, counts))
+        total.station += w.station_deviation * sum(abs(c - w.preferred_utilisation * occ.chargers) for c in counts)
+    unserved = [u for u in schedule.unserved if keep is None or u.car_id in keep]
+    return replace(schedule, cars=cars, unserved=unserved, stations=stations, costs=total, objective=None,
+                   bound=None, gap=None)
+
+
+def shift_schedule(schedule: Schedule, steps: int = 1, *, reason: str = "stale",
+                   weights: CostWeights | None = None) -> Schedule:
     """The plan `steps` steps later: timelines, routes, slots and occupancy re-based at the new step 0.
 
     The shifted plan is `steps` steps shorter. Its status is a warning (no new solution), the
-    bound and gap are dropped, and a note records why it is stale.
+    objective, bound and gap are dropped, costs and occupancy are recomputed for what is left
+    (`reprice_stale`), and a note records why it is stale.
     """
     if steps <= 0:
         return schedule
@@ -199,58 +231,20 @@ def shift_schedule(schedule: Schedule, steps: int = 1, *, reason: str = "stale")
         arrival = None if p.arrival_step is None else max(0, p.arrival_step - steps)
         cars.append(replace(p, timeline=tl, route=route, charging_slots=slots, arrival_step=arrival))
     stations = [StationOccupancy(s.station, s.chargers, s.charging[steps:]) for s in schedule.stations]
-    return replace(
+    shifted = replace(
         schedule, status=Status(TerminationCondition.TIME_LIMIT if schedule.cars else TerminationCondition.NO_SOLUTION,
                                 f"{reason}: previous plan shifted by {steps} step(s)"),
         bound=None, gap=None, horizon=H, cars=cars, stations=stations,
         notes=[*schedule.notes, f"stale: {reason}; previous plan shifted by {steps} step(s)"],
     )
+    return reprice_stale(shifted, weights=weights)
 
 
 # --- checking -------------------------------------------------------------------------------------
 
-def _basic_violations(problem: Problem, schedule: Schedule) -> list[str]:
-    """A minimal check used only while solver_core.check is not available: capacity and bounds."""
-    out: list[str] = []
-    net = problem.network
-    cap = {n.id: (n.station.chargers if n.station else 0) for n in net.nodes}
-    for s in schedule.stations:
-        for k, c in enumerate(s.charging):
-            if c > cap.get(s.station, 0):
-                out.append(f"station {s.station} step {k}: {c} cars > {cap.get(s.station, 0)} chargers")
-    cars = {c.id: c for c in problem.cars}
-    for p in schedule.cars:
-        car = cars.get(p.car_id)
-        if car is None:
-            out.append(f"car {p.car_id}: not in the problem")
-            continue
-        lo, hi = car.vehicle.reserve_kwh - problem.energy_step_kwh, car.vehicle.capacity_kwh + 1e-6
-        for st in p.timeline:
-            if not lo - 1e-6 <= st.energy_kwh <= hi:
-                out.append(f"car {p.car_id} step {st.k}: energy {st.energy_kwh:.2f} out of bounds")
-                break
-    return out
-
-
 def check(problem: Problem, schedule: Schedule) -> list[str]:
-    """Violations of `schedule` for `problem` as strings (empty: valid).
-
-    Uses solver_core.check.check_schedule when it is importable; otherwise a minimal capacity and
-    energy-bound check, with a warning logged once.
-    """
-    try:
-        mod = importlib.import_module("solver_core.check")
-        fn = mod.check_schedule
-    except (ImportError, AttributeError):
-        global _warned
-        if not _warned:
-            log.warning("solver_core.check is not available: using the minimal built-in check")
-            _warned = True
-        return _basic_violations(problem, schedule)
-    return [str(v) for v in fn(problem, schedule)]
-
-
-_warned = False
+    """Violations of `schedule` for `problem` as strings (empty: valid), from solver_core.check."""
+    return [str(v) for v in check_schedule(problem, schedule)]
 
 
 def default_solver_name() -> str:
@@ -298,6 +292,7 @@ class RecedingHorizonController:
         self.solve_fn = solve_fn or _default_solve
         self.checker = checker
         self.previous: Schedule | None = None
+        self.previous_committed = 0  # steps of `previous` committed since it was made
         self.steps_done = 0
         self.stale_count = 0
 
@@ -321,21 +316,25 @@ class RecedingHorizonController:
                     return sched, False, "", []
         self.stale_count += 1
         log.warning("tick falls back to the previous plan: %s", reason)
-        if self.previous is None:
+        shift = self.previous_committed
+        if self.previous is None or shift >= self.previous.horizon:
             empty = Schedule(solver="none", status=Status(TerminationCondition.NO_SOLUTION, reason), objective=None,
                              bound=None, gap=None, wall_seconds=0.0, horizon=problem.horizon,
                              step_minutes=problem.step_minutes, energy_step_kwh=problem.energy_step_kwh,
                              notes=[f"stale: {reason}; no previous plan"])
             return empty, True, reason, violations
-        return shift_schedule(self.previous, 1, reason=reason), True, reason, violations
+        return (shift_schedule(self.previous, shift, reason=reason, weights=problem.weights), True, reason,
+                violations)
 
     def tick(self, steps: int = 1) -> TickResult:
+        """Plan for the current snapshot, commit up to `steps` steps of that plan and advance."""
         t0 = time.perf_counter()
         problem = self.problem
         sched, stale, reason, violations = self.plan(problem)
         n = min(steps, sched.horizon) if sched.horizon else 0
         adv = advance_detailed(problem, sched, n) if n else Advanced(problem=problem)
         self.previous = sched
+        self.previous_committed = n
         self.problem = adv.problem
-        self.steps_done += steps
+        self.steps_done += n
         return TickResult(sched, problem, stale, reason, violations, adv, time.perf_counter() - t0)

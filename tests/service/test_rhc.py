@@ -21,14 +21,17 @@ def _problem(h: int = 12):
 
 
 def test_closed_loop_arrives_as_planned() -> None:
-    p = _problem()
+    p = _problem(24)  # long enough that the first plan already sees both cars arrive
     first = solve(p, "exact", time_limit=20)
     run = closed_loop(p, lambda q: solve(q, "exact", time_limit=20), max_ticks=40)
     assert not run.violations and not run.remaining
+    checked = 0
     for a in run.arrivals:
         plan = first.plan_of(a.car_id)
         if plan is not None and plan.arrived:  # planned to arrive inside the first horizon: exactly then
             assert (a.step, a.energy_kwh) == (plan.arrival_step, plan.arrival_energy_kwh)
+            checked += 1
+    assert checked == len(p.cars) == 2
 
 
 def test_advance_moves_cars_and_clock() -> None:
@@ -58,6 +61,40 @@ def test_controller_falls_back_to_stale_plan() -> None:
     r = ctl.tick()
     assert r.stale and "solver crashed" in r.reason and r.schedule.horizon == 11
     assert not ctl.tick().stale and ctl.stale_count == 1
+    assert ctl.steps_done == 3
+
+
+def test_fallback_after_multi_step_tick_is_aligned() -> None:
+    """After tick(steps=2) a failing solve reuses the previous plan shifted by 2, not 1."""
+    calls = {"n": 0}
+
+    def flaky(problem, limit):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise RuntimeError("solver crashed")
+        return solve(problem, "exact", time_limit=limit)
+
+    ctl = RecedingHorizonController(_problem(), time_budget=20, solve_fn=flaky)
+    first = ctl.tick(steps=2)
+    assert not first.stale and ctl.steps_done == 2
+    r = ctl.tick()
+    assert r.stale and r.schedule.horizon == 10 and r.schedule.objective is None
+    by_id = {c.id: c for c in r.problem.cars}
+    for plan in r.schedule.cars:
+        car = by_id[plan.car_id]
+        st0 = plan.timeline[0]
+        old = first.schedule.plan_of(plan.car_id).timeline[2]
+        assert (st0.mode, st0.node, st0.edge, st0.energy_kwh) == (old.mode, old.node, old.edge, old.energy_kwh)
+        if car.state.position is Position.ON_EDGE:
+            assert st0.edge == car.state.edge and abs(st0.progress_km - car.state.progress_km) < 1e-9
+        else:
+            assert st0.node == car.state.node or (st0.edge is not None and st0.edge[0] == car.state.node)
+    assert ctl.steps_done == 3
+    # the stale summary is recomputed from what is kept: occupancy from the timelines, costs summed
+    for occ in r.schedule.stations:
+        assert occ.charging == [sum(1 for p in r.schedule.cars if p.timeline[k].mode.value == "charging"
+                                    and p.timeline[k].node == occ.station) for k in range(10)]
+    assert abs(r.schedule.costs.driving - sum(p.cost.driving for p in r.schedule.cars)) < 1e-9
 
 
 def test_disturbances_are_absorbed() -> None:
