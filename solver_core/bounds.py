@@ -11,7 +11,7 @@ from solver_core.discretise import Discretisation
 from solver_core.dp import backward, forward, shortest_path
 from solver_core.plan import CarPath, assemble_schedule
 from solver_core.schedule import Status, TerminationCondition
-from solver_core.timegraph import ArcKind, CarGraph
+from solver_core.timegraph import ArcKind, CarGraph, restrict
 
 
 def lower_bound_costs(disc: Discretisation, graph: CarGraph) -> np.ndarray:
@@ -88,19 +88,6 @@ def prune_by_bounds(disc: Discretisation, graphs: list[CarGraph], tol: float = 1
         through = fwd[i][g.tail] + lb_costs[i] + bwd[i][g.head]
         keep = through <= budget + tol * max(1.0, abs(upper))
         before += g.n_arcs
-        pruned.append(_subgraph(g, keep))
+        pruned.append(restrict(g, keep))
         after += int(keep.sum())
     return Bounds(pruned, incumbent, upper, lower, before, after)
-
-
-def _subgraph(g: CarGraph, keep: np.ndarray) -> CarGraph:
-    """The graph restricted to `keep` arcs, states renumbered (order preserved)."""
-    states = np.unique(np.concatenate([g.tail[keep], g.head[keep], [g.source, g.sink]]))
-    remap = np.full(g.n_states, -1, dtype=np.int64)
-    remap[states] = np.arange(states.size)
-    return CarGraph(
-        setup=g.setup, n_states=int(states.size), source=int(remap[g.source]), sink=int(remap[g.sink]),
-        state_level=g.state_level[states], tail=remap[g.tail[keep]], head=remap[g.head[keep]],
-        kind=g.kind[keep], k=g.k[keep], steps=g.steps[keep], node=g.node[keep], edge=g.edge[keep],
-        dlevel=g.dlevel[keep], cost=g.cost[keep],
-    )

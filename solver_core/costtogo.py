@@ -18,12 +18,10 @@ from solver_core.vehicle import Vehicle
 def cost_to_go(disc: Discretisation, vehicle: Vehicle, dest: int, arrival_level: int) -> np.ndarray:
     """V[n, l] in dollars (inf where the destination cannot be reached)."""
     key = (vehicle, dest, arrival_level)
-    cache: dict = disc.__dict__.setdefault("_ctg_cache", {})
-    if key in cache:
-        return cache[key]
-    t = disc.tables(vehicle)
-    values = _solve(disc, vehicle, t, dest, arrival_level)
-    cache[key] = values
+    values = disc.cost_to_go_cache.get(key)
+    if values is None:
+        values = _solve(disc, vehicle, disc.tables(vehicle), dest, arrival_level)
+        disc.cost_to_go_cache[key] = values
     return values
 
 
@@ -36,7 +34,7 @@ def _solve(disc: Discretisation, vehicle: Vehicle, t: VehicleTables, dest: int, 
     tails: list[np.ndarray] = []
     heads: list[np.ndarray] = []
     costs: list[np.ndarray] = []
-    drive_unit = disc.drive_step_cost + disc.weights.congestion_quadratic
+    drive_unit = disc.drive_unit
     for e in range(len(disc.network.edges)):
         i, j, c = disc.edge_tail[e], disc.edge_head[e], t.consumption[e]
         ls = levels[(levels - c >= t.lmin) & (levels >= t.lmin)]

@@ -12,7 +12,7 @@ Time: steps k = 0..H of Ts hours. Energy: integer levels of q = energy_step_kwh.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -113,6 +113,8 @@ class Discretisation:
                 self.price[i] = [n.station.prices.price_at(h) for h in hours]
                 self.mean_price[i] = n.station.prices.mean_price
         self._tables: dict[Vehicle, VehicleTables] = {}
+        #: cost-to-go tables by (vehicle, destination, arrival level), filled by costtogo.cost_to_go
+        self.cost_to_go_cache: dict[tuple[Vehicle, int, int], np.ndarray] = {}
         self.cars = [self._setup(i, car) for i, car in enumerate(problem.cars)]
 
     def tables(self, vehicle: Vehicle) -> VehicleTables:
@@ -127,6 +129,11 @@ class Discretisation:
     def drive_step_cost(self) -> float:
         """Separable cost of one driving step (value of time; congestion is coupled)."""
         return self.weights.value_of_time_driving * self.ts_h
+
+    @property
+    def drive_unit(self) -> float:
+        """Cost of one driving step for a car alone: value of time plus the linear part of v^2."""
+        return self.drive_step_cost + self.weights.congestion_quadratic
 
     def charge_cost(self, vehicle: Vehicle, node: int, k: int | np.ndarray, levels: int | np.ndarray) -> np.ndarray:
         """Separable cost of one charging step adding `levels`: time + electricity + degradation."""
@@ -185,4 +192,4 @@ class Discretisation:
 
 
 def _unserved(setup: CarSetup, reason: str) -> CarSetup:
-    return CarSetup(**{**setup.__dict__, "unserved": reason})
+    return replace(setup, unserved=reason)

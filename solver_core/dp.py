@@ -9,14 +9,11 @@ from solver_core.timegraph import CarGraph
 
 def _groups(graph: CarGraph) -> list[np.ndarray]:
     """Arc indices grouped by start step, in increasing step order (cached on the graph)."""
-    cached = graph.__dict__.get("_groups")
-    if cached is None:
+    if graph.step_groups is None:
         order = np.argsort(graph.k, kind="stable")
-        ks = graph.k[order]
-        cuts = np.flatnonzero(np.diff(ks)) + 1
-        cached = np.split(order, cuts)
-        graph.__dict__["_groups"] = cached
-    return cached
+        cuts = np.flatnonzero(np.diff(graph.k[order])) + 1
+        graph.step_groups = np.split(order, cuts)
+    return graph.step_groups
 
 
 def forward(graph: CarGraph, cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -130,7 +130,7 @@ def _car_plan(disc: Discretisation, path: CarPath, v: np.ndarray) -> CarPlan:
     final_node: str | None = None
     final_edge: tuple[str, str] | None = None
     final_remaining = 0
-    drive_unit = disc.drive_step_cost + w.congestion_quadratic
+    drive_unit = disc.drive_unit
     for a in path.arcs:
         kind, k, n_steps = ArcKind(int(g.kind[a])), int(g.k[a]), int(g.steps[a])
         if kind == ArcKind.DRIVE:

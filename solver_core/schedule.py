@@ -31,6 +31,7 @@ class TerminationCondition(str, Enum):
     """Why the solver stopped (linopy's TerminationCondition)."""
 
     OPTIMAL = "optimal"
+    FEASIBLE = "feasible"  # a valid plan from a heuristic that claims no bound (the selfish baseline)
     TIME_LIMIT = "time_limit"
     INFEASIBLE = "infeasible"
     NO_SOLUTION = "no_solution"
@@ -40,6 +41,7 @@ class TerminationCondition(str, Enum):
 #: The status each termination condition implies.
 STATUS_OF_TERMINATION: dict[TerminationCondition, SolverStatus] = {
     TerminationCondition.OPTIMAL: SolverStatus.OK,
+    TerminationCondition.FEASIBLE: SolverStatus.OK,
     TerminationCondition.TIME_LIMIT: SolverStatus.WARNING,
     TerminationCondition.INFEASIBLE: SolverStatus.WARNING,
     TerminationCondition.NO_SOLUTION: SolverStatus.ERROR,
@@ -60,7 +62,8 @@ class Status:
 
     @property
     def is_ok(self) -> bool:
-        return self.termination in (TerminationCondition.OPTIMAL, TerminationCondition.TIME_LIMIT)
+        return self.termination in (TerminationCondition.OPTIMAL, TerminationCondition.FEASIBLE,
+                                    TerminationCondition.TIME_LIMIT)
 
 
 COST_TERMS: tuple[str, ...] = (

@@ -9,7 +9,7 @@ linear part) are added by the solver that couples the cars.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import IntEnum
 
 import numpy as np
@@ -46,6 +46,7 @@ class CarGraph:
     edge: np.ndarray  # edge of a drive arc, else -1
     dlevel: np.ndarray  # level change (charge > 0, drive < 0 on arrival)
     cost: np.ndarray
+    step_groups: list[np.ndarray] | None = field(default=None, repr=False, compare=False)  # dp.py's cache
 
     @property
     def n_arcs(self) -> int:
@@ -97,7 +98,7 @@ def build_car_graph(disc: Discretisation, setup: CarSetup, *, wait_arc_cost: flo
     if wait_arc_cost is None:
         wait_arc_cost = w.waiting_quadratic * (2 * car.waited_steps + 1)
     values = cost_to_go(disc, car.vehicle, setup.dest, setup.arrival_level)
-    drive_unit = disc.drive_step_cost + w.congestion_quadratic  # linear part of congestion: one car
+    drive_unit = disc.drive_unit
     buf = _ArcBuffer()
 
     ks = np.arange(H)
@@ -108,8 +109,7 @@ def build_car_graph(disc: Discretisation, setup: CarSetup, *, wait_arc_cost: flo
     for n in range(N):
         base = kk * layer + n * L1 + ll
         free = ll < setup.arrival_level if n == dest else np.ones(ll.size, dtype=bool)
-        sel = free
-        buf.add(base[sel], base[sel] + layer, ArcKind.WAIT, kk[sel], 1, n, -1, 0, wait_arc_cost)
+        buf.add(base[free], base[free] + layer, ArcKind.WAIT, kk[free], 1, n, -1, 0, wait_arc_cost)
         g = t.gain[n][ll]
         for d in range(1, int(t.gain[n].max(initial=0)) + 1):
             sel = free & (g >= d)
@@ -138,13 +138,12 @@ def build_car_graph(disc: Discretisation, setup: CarSetup, *, wait_arc_cost: flo
                     drive_unit * tau + v)
     # Step H: arrive, or pay the cost-to-go.
     last = H * layer + np.arange(N)[:, None] * L1 + np.arange(L1)[None, :]
-    v_all = values.copy()
-    nn, lv = np.nonzero(np.isfinite(v_all))
+    nn, lv = np.nonzero(np.isfinite(values))
     ended = np.where((nn == dest) & (lv >= setup.arrival_level), ArcKind.ARRIVE, ArcKind.END)
     for kind in (ArcKind.ARRIVE, ArcKind.END):
         sel = ended == kind
         buf.add(last[nn[sel], lv[sel]], np.full(int(sel.sum()), sink), kind, np.full(int(sel.sum()), H), 0,
-                nn[sel], -1, 0, v_all[nn[sel], lv[sel]])
+                nn[sel], -1, 0, values[nn[sel], lv[sel]])
     # Source: the car's start (after any pending steps), or the forced rest of its current edge.
     start_step = min(setup.start_step, H)
     start_state = start_step * layer + setup.start_node * L1 + setup.start_level
@@ -166,23 +165,30 @@ def build_car_graph(disc: Discretisation, setup: CarSetup, *, wait_arc_cost: flo
 
 def _prune(setup: CarSetup, arcs: dict[str, np.ndarray], n_states: int, source: int, sink: int, L1: int,
            entry_level: int) -> CarGraph:
-    """Keep the arcs on some source-to-sink path; renumber their states densely."""
+    """Keep the arcs on some source-to-sink path (forward and backward reachability)."""
     tail, head = arcs["tail"], arcs["head"]
-    ones = np.ones(tail.size)
-    fwd = coo_matrix((ones, (tail, head)), shape=(n_states, n_states)).tocsr()
+    fwd = coo_matrix((np.ones(tail.size), (tail, head)), shape=(n_states, n_states)).tocsr()
     reach = np.zeros(n_states, dtype=bool)
     reach[breadth_first_order(fwd, source, directed=True, return_predecessors=False)] = True
     back = np.zeros(n_states, dtype=bool)
     back[breadth_first_order(fwd.T.tocsr(), sink, directed=True, return_predecessors=False)] = True
-    keep = reach[tail] & back[head]
-    states = np.unique(np.concatenate([tail[keep], head[keep], [source, sink]]))
-    remap = np.full(n_states, -1, dtype=np.int64)
+    level = np.arange(n_states) % L1
+    level[n_states - 2] = entry_level
+    level[n_states - 1] = -1
+    dense = CarGraph(setup=setup, n_states=n_states, source=source, sink=sink, state_level=level,
+                     **{name: arcs[name] for name in ("tail", "head", "kind", "k", "steps", "node", "edge", "dlevel",
+                                                      "cost")})
+    return restrict(dense, reach[tail] & back[head])
+
+
+def restrict(g: CarGraph, keep: np.ndarray) -> CarGraph:
+    """The graph with only the `keep` arcs, its states renumbered densely (order preserved)."""
+    states = np.unique(np.concatenate([g.tail[keep], g.head[keep], [g.source, g.sink]]))
+    remap = np.full(g.n_states, -1, dtype=np.int64)
     remap[states] = np.arange(states.size)
-    level = np.where(states < n_states - 2, states % L1, -1)
-    level[states == n_states - 2] = entry_level
     return CarGraph(
-        setup=setup, n_states=int(states.size), source=int(remap[source]), sink=int(remap[sink]),
-        state_level=level, tail=remap[tail[keep]], head=remap[head[keep]],
-        kind=arcs["kind"][keep], k=arcs["k"][keep], steps=arcs["steps"][keep], node=arcs["node"][keep],
-        edge=arcs["edge"][keep], dlevel=arcs["dlevel"][keep], cost=arcs["cost"][keep],
+        setup=g.setup, n_states=int(states.size), source=int(remap[g.source]), sink=int(remap[g.sink]),
+        state_level=g.state_level[states], tail=remap[g.tail[keep]], head=remap[g.head[keep]],
+        kind=g.kind[keep], k=g.k[keep], steps=g.steps[keep], node=g.node[keep], edge=g.edge[keep],
+        dlevel=g.dlevel[keep], cost=g.cost[keep],
     )

@@ -18,6 +18,7 @@ import pytest
 from hypothesis import HealthCheck, given, note, settings
 
 import solver_core
+from solver_core.check import check_schedule
 from solver_core.costs import CostWeights
 from solver_core.loaders.json_format import load_problem_json
 from solver_core.network import Edge, Network, Node, Station
@@ -35,11 +36,7 @@ PROPERTY = settings(max_examples=200, deadline=None, derandomize=True, database=
 
 
 def assert_checked(problem: Problem, schedule: Schedule) -> None:
-    """The plan checker finds no violation (skipped only while solver_core.check does not exist)."""
-    try:
-        from solver_core.check import check_schedule
-    except ModuleNotFoundError:
-        pytest.skip("solver_core.check is not written yet")
+    """The plan checker finds no violation."""
     found = check_schedule(problem, schedule)
     assert not found, f"{schedule.solver}: " + "; ".join(f"[{v.code}] {v.car_id} k={v.step}: {v.message}"
                                                          for v in found)

@@ -83,8 +83,7 @@ def test_discretised_charging_matches_closed_form_within_one_step(charger_kw: fl
         assert gain >= 1, "charging stalled before the target"
         level += gain
         steps += 1
-    closed = math.ceil(v.charge_hours(level_start := 8.0, target, charger_kw) / ts_h - 1e-9)
-    assert level_start == 8.0
+    closed = math.ceil(v.charge_hours(8.0, target, charger_kw) / ts_h - 1e-9)
     assert abs(steps - closed) <= 1, (steps, closed)
 
 

@@ -88,7 +88,7 @@ class Engine:
         self.N = N = len(net.nodes)
         self.E = E = len(net.edges)
         self.vot = disc.drive_step_cost
-        self.du = disc.drive_step_cost + w.congestion_quadratic
+        self.du = disc.drive_unit
         self.w_cong = w.congestion_quadratic
         self.w_wait = w.waiting_quadratic
         self.C = w.station_deviation

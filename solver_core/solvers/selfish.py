@@ -132,7 +132,7 @@ def solve_selfish(problem: Problem, *, time_limit: float = 60.0) -> Schedule:
     disc = Discretisation(problem)
     setups, unserved = split_cars(disc)
     notes = ["selfish: each car's lone cheapest plan, first-come-first-served queues at stations"]
-    status = Status(TerminationCondition.OPTIMAL, "baseline (no optimality claim for the fleet)")
+    status = Status(TerminationCondition.FEASIBLE, "baseline: feasible, no optimality claim for the fleet")
     if not setups:
         return assemble_schedule(disc, [], unserved, solver="selfish", status=status, objective=None, bound=None,
                                  wall_seconds=time.perf_counter() - t0, notes=notes)
