@@ -8,7 +8,8 @@ from pathlib import Path
 from typer.testing import CliRunner
 
 from evsched.cli import app, example_path
-from solver_core.loaders.json_format import schedule_from_json
+from solver_core.check import check_schedule
+from solver_core.loaders.json_format import load_problem_json, schedule_from_json
 
 runner = CliRunner()
 
@@ -27,6 +28,7 @@ def test_solve_writes_a_schedule_file(tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     schedule = schedule_from_json(out.read_text())
     assert {c.car_id for c in schedule.cars} == {"car-1", "car-2"}
+    assert check_schedule(load_problem_json(example_path()), schedule) == []  # the file is a valid plan
     assert schedule.status.is_ok
 
 

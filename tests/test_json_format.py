@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from solver_core.check import check_schedule
 from solver_core.errors import LoaderError, ModelError
 from solver_core.loaders.json_format import (
     NetworkDoc,
@@ -72,6 +73,7 @@ def test_network_document_round_trip() -> None:
 
 def test_schedule_json_round_trip(example_problem) -> None:
     s = solve(example_problem, "exact")
+    assert check_schedule(example_problem, s) == []
     text = schedule_to_json(s)
     back = schedule_from_json(text)
     assert back.cars[0].timeline == s.cars[0].timeline and back.costs == s.costs

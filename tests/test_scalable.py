@@ -22,6 +22,7 @@ def _valid(p, s):  # type: ignore[no-untyped-def]
 
 def test_example_matches_exact(example_problem) -> None:  # type: ignore[no-untyped-def]
     ex = solve(example_problem, "exact", time_limit=60)
+    _valid(example_problem, ex)
     s = solve_scalable(example_problem, target_gap=1e-6, time_limit=10)
     _valid(example_problem, s)
     assert s.bound <= ex.objective + 1e-6 <= s.objective + 2e-6
@@ -34,6 +35,7 @@ def test_capacity_is_respected_on_a_tight_station() -> None:
     cars = [at_node(f"c{i}", "n0", "n2", 12.0) for i in range(3)]
     p = problem(net, cars, horizon=30)
     ex = solve(p, "exact", time_limit=60)
+    _valid(p, ex)
     s = solve_scalable(p, target_gap=1e-6, time_limit=10)
     _valid(p, s)
     assert max(max(o.charging) for o in s.stations) <= 1
@@ -46,6 +48,7 @@ def test_within_half_percent_of_exact(data_dir, make) -> None:  # type: ignore[n
     p = make()
     ex = solve(p, "exact", time_limit=120)
     assert ex.status.termination.value == "optimal"
+    _valid(p, ex)
     s = solve_scalable(p, target_gap=1e-3, time_limit=30)
     _valid(p, s)
     assert s.bound <= ex.objective + 1e-6 * abs(ex.objective)
@@ -91,5 +94,6 @@ def test_never_worse_than_selfish_and_search_helps(data_dir) -> None:  # type: i
     s = solve_scalable(p, time_limit=4)
     _valid(p, s)
     base = solve_selfish(p)
+    assert check_schedule(p, base) == []
     assert s.objective <= base.objective + 1e-6 * abs(base.objective)
     assert any("vs the selfish plan" in n for n in s.notes)
