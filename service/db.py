@@ -150,7 +150,7 @@ class TickRow(Base):
     finished_at: Mapped[datetime] = mapped_column(UTCDateTime())
     duration_s: Mapped[float] = mapped_column(Float)
     solve_s: Mapped[float] = mapped_column(Float, default=0.0)
-    status: Mapped[str] = mapped_column(String(16))  # ok|stale|idle
+    status: Mapped[str] = mapped_column(String(16))  # ok|stale|idle|superseded
     plan_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
     n_cars: Mapped[int] = mapped_column(Integer, default=0)
     n_arrived: Mapped[int] = mapped_column(Integer, default=0)

@@ -198,6 +198,10 @@ class RhcLoop:
         started = utcnow()
         s = self.settings
         snap = self.store.snapshot(s.horizon, s.energy_step_kwh)
+        for car, why in snap.invalid:  # planned as unserved until telemetry or a network fixes them
+            log.warning("tick at step %d leaves out car %s: %s", snap.step, car.id, why)
+        if snap.invalid:
+            self.metrics.invalid_cars.inc(len(snap.invalid))
         if not snap.problem.cars:
             pub = self.store.publish(snap, None, stale=False, reason="no active cars", new_states={}, waited={},
                                      arrivals=[], started_at=started, solve_s=0.0, status="idle")
@@ -217,6 +221,11 @@ class RhcLoop:
                                  arrivals=adv.arrived if adv else [], started_at=started, solve_s=solve_s,
                                  status="stale" if stale else "ok")
         status = "stale" if stale else "ok"
+        if pub.superseded:
+            log.warning("tick at step %d superseded: the network changed during the solve", snap.step)
+            self.metrics.ticks.labels("superseded").inc()
+            return self._result(pub.tick_id, snap, None, "superseded", stale, "network replaced during the tick",
+                                0, solve_s, started, sched)
         self.metrics.ticks.labels(status).inc()
         self.metrics.step.set(snap.step + 1)
         if pub.version is not None:

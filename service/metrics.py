@@ -21,5 +21,7 @@ class Metrics:
         self.plan_version = Gauge("evsched_plan_version", "latest published plan version", registry=r)
         self.leader = Gauge("evsched_loop_leader", "1 when this process runs the loop", registry=r)
         self.step = Gauge("evsched_clock_step", "simulated step of the loop clock", registry=r)
+        self.invalid_cars = Counter("evsched_invalid_cars_total", "active cars a tick left out because their "
+                                    "state is invalid on the current network", registry=r)
         self.oneshot = Counter("evsched_oneshot_solves_total", "POST /v1/solve calls by outcome", ["outcome"],
                                registry=r)

@@ -278,7 +278,7 @@ class TickOut(BaseModel):
     tick_id: int
     step: int
     plan_version: int | None
-    status: Literal["ok", "stale", "idle"]
+    status: Literal["ok", "stale", "idle", "superseded"]
     stale: bool
     reason: str
     n_cars: int
@@ -296,7 +296,7 @@ class RunOut(BaseModel):
     finished_at: datetime
     duration_s: float
     solve_s: float
-    status: Literal["ok", "stale", "idle"]
+    status: Literal["ok", "stale", "idle", "superseded"]
     plan_version: int | None
     n_cars: int
     n_arrived: int

@@ -33,6 +33,7 @@ from service.db import (
 from service.errors import ApiError
 from service.settings import Settings
 from solver_core.costs import CostWeights
+from solver_core.errors import ModelError
 from solver_core.loaders.json_format import NetworkDoc, schedule_from_json, schedule_to_json
 from solver_core.network import Network
 from solver_core.problem import Car, CarState, Position, Problem
@@ -56,6 +57,7 @@ class Snapshot:
     state_ids: dict[str, int]
     network_version: int
     previous: tuple[int, int, Schedule] | None = None  # (version, base_step, schedule)
+    invalid: list[tuple[Car, str]] = field(default_factory=list)  # active cars left out: (car, why)
 
 
 @dataclass
@@ -63,6 +65,7 @@ class Published:
     version: int | None
     tick_id: int
     arrivals: list[Arrival] = field(default_factory=list)
+    superseded: bool = False
 
 
 class Store:
@@ -94,7 +97,6 @@ class Store:
                 doc = NetworkDoc.model_validate(data)
                 doc.to_network()
                 s.add(NetworkRow(doc=doc.model_dump(mode="json")))
-        # A clean restart: the step must not be ahead of the tick history (a crashed tick rolled back).
 
     def dispose(self) -> None:
         self.engine.dispose()
@@ -131,19 +133,21 @@ class Store:
         return row.version, net, row.doc
 
     def put_network(self, doc: NetworkDoc) -> int:
+        """Store a new network version; 409 when an active car's latest state is invalid on it."""
         net = doc.to_network()
         with self.session.begin() as s:
-            for car in s.scalars(select(CarRow).where(CarRow.status == "active")):
-                st = self._latest_state(s, car.id)
-                used = [car.destination, car.origin] + ([st.node] if st and st.node else []) + \
-                       ([st.edge_tail, st.edge_head] if st and st.edge_tail else [])
-                for n in used:
-                    if n and not net.has_node(n):
-                        raise ApiError(409, "network_in_use", f"active car {car.id!r} uses node {n!r}, "
-                                       "which the new network lacks", field="nodes")
-                if st and st.edge_tail and (st.edge_tail, st.edge_head) not in net.edge_index:
-                    raise ApiError(409, "network_in_use", f"active car {car.id!r} is on edge "
-                                   f"{st.edge_tail}->{st.edge_head}, which the new network lacks", field="edges")
+            step, clock = self.clock_state(s)
+            cars = [car for car, _ in self._active_cars(s, step)]
+            for car in cars:
+                try:
+                    self._problem(net, (car,), step, clock)
+                except ModelError as exc:
+                    sub = exc.field.split(".", 1)[1] if exc.field.startswith("cars[") and "." in exc.field \
+                        else exc.field
+                    raise ApiError(409, "network_in_use", f"active car {car.id!r} cannot stay on the new network: "
+                                   f"{sub}: {exc.reason}", field=f"cars[{car.id}].{sub}",
+                                   errors=[{"field": f"cars[{car.id}].{sub}", "reason": exc.reason,
+                                            "car_id": car.id}]) from None
             row = NetworkRow(doc=doc.model_dump(mode="json"))
             s.add(row)
             s.execute(delete(StationRow))
@@ -364,40 +368,80 @@ class Store:
             return {str(k): int(v) for k, v in rows}
 
     # --- the loop -----------------------------------------------------------------------------------
+    def _active_cars(self, s: Session, step: int) -> list[tuple[Car, int]]:
+        """Every active car with a state, as the model sees it at `step`, with its latest state row id."""
+        out: list[tuple[Car, int]] = []
+        ts = self.settings.step_minutes
+        for row in s.scalars(select(CarRow).where(CarRow.status == "active").order_by(CarRow.id)):
+            st = self._latest_state(s, row.id)
+            if st is None:
+                continue
+            state = CarState(Position(st.position), st.energy_kwh, node=st.node,
+                             edge=None if st.edge_tail is None else (st.edge_tail, str(st.edge_head)),
+                             progress_km=st.progress_km)
+            dep = 0.0 if state.position is Position.ON_EDGE else max(0.0, row.depart_abs_min - step * ts)
+            out.append((Car(row.id, row.destination, state, Vehicle(**row.vehicle), row.origin, dep,
+                            row.min_arrival_energy_kwh, st.waited_steps), st.id))
+        return out
+
+    def _problem(self, net: Network, cars: tuple[Car, ...], step: int, clock: Clock, horizon: int | None = None,
+                 energy_step_kwh: float | None = None, weights: CostWeights | None = None) -> Problem:
+        return Problem(net, cars, horizon or self.settings.horizon, self.settings.step_minutes,
+                       clock.hour_of_day(step), energy_step_kwh or self.settings.energy_step_kwh,
+                       weights or CostWeights())
+
     def snapshot(self, horizon: int, energy_step_kwh: float, weights: CostWeights | None = None) -> Snapshot:
+        """The Problem the next tick plans for; cars invalid on the current network are left out (`invalid`)."""
         with self.session() as s:
             step, clock = self.clock_state(s)
             version, net, _ = self.network(s)
-            cars: list[Car] = []
-            ids: dict[str, int] = {}
-            ts = self.settings.step_minutes
-            for row in s.scalars(select(CarRow).where(CarRow.status == "active").order_by(CarRow.id)):
-                st = self._latest_state(s, row.id)
-                if st is None:
-                    continue
-                state = CarState(Position(st.position), st.energy_kwh, node=st.node,
-                                 edge=None if st.edge_tail is None else (st.edge_tail, str(st.edge_head)),
-                                 progress_km=st.progress_km)
-                dep = 0.0 if state.position is Position.ON_EDGE else max(0.0, row.depart_abs_min - step * ts)
-                cars.append(Car(row.id, row.destination, state, Vehicle(**row.vehicle), row.origin, dep,
-                                row.min_arrival_energy_kwh, st.waited_steps))
-                ids[row.id] = st.id
-            problem = Problem(net, tuple(cars), horizon, ts, clock.hour_of_day(step), energy_step_kwh,
-                              weights or CostWeights())
+            found = self._active_cars(s, step)
+            invalid: list[tuple[Car, str]] = []
+            try:
+                problem = self._problem(net, tuple(c for c, _ in found), step, clock, horizon, energy_step_kwh,
+                                        weights)
+            except ModelError:  # find the offending cars one by one; the others are planned
+                good: list[tuple[Car, int]] = []
+                for car, sid in found:
+                    try:
+                        self._problem(net, (car,), step, clock, horizon, energy_step_kwh, weights)
+                        good.append((car, sid))
+                    except ModelError as exc:
+                        sub = exc.field.split(".", 1)[1] if "." in exc.field else exc.field
+                        invalid.append((car, f"invalid on network version {version}: {sub}: {exc.reason}"))
+                found = good
+                problem = self._problem(net, tuple(c for c, _ in found), step, clock, horizon, energy_step_kwh,
+                                        weights)
+            ids = {c.id: sid for c, sid in found}
             prev = s.scalars(select(PlanRow).order_by(PlanRow.version.desc()).limit(1)).first()
             previous = None if prev is None else (prev.version, prev.base_step, self.schedule_of(prev))
-            return Snapshot(step, problem, ids, version, previous)
+            return Snapshot(step, problem, ids, version, previous, invalid)
 
     def publish(self, snap: Snapshot, schedule: Schedule | None, *, stale: bool, reason: str,
                 new_states: dict[str, CarState], waited: dict[str, int], arrivals: list[Arrival],
-                started_at: datetime, solve_s: float, status: str) -> Published:
-        """One transaction: plan version, per-car views, committed states, arrivals, clock, tick row."""
+                started_at: datetime, solve_s: float, status: str, steps: int = 1) -> Published:
+        """One transaction: plan version, per-car views, committed states, arrivals, clock, tick row.
+
+        `steps` steps of the plan were committed (the clock moves on by as many). When the network
+        was replaced during the solve nothing is committed: the tick is recorded as 'superseded'
+        and the same step is planned again on the new network.
+        """
         with self.session.begin() as s:
             step, clock = self.clock_state(s)
             if step != snap.step:
                 raise RuntimeError(f"clock moved from {snap.step} to {step} during the tick (two loops?)")
             version = None
             now = utcnow()
+            current_net = s.scalar(select(func.max(NetworkRow.version)))
+            if current_net != snap.network_version:
+                tick = TickRow(step=step, started_at=started_at, finished_at=now,
+                               duration_s=(now - started_at).total_seconds(), solve_s=solve_s, status="superseded",
+                               plan_version=None, n_cars=len(snap.problem.cars), n_arrived=0, gap=None,
+                               message=f"network replaced during the tick (version {snap.network_version} -> "
+                                       f"{current_net}); nothing committed, re-planned next tick")
+                s.add(tick)
+                s.flush()
+                return Published(None, tick.id, [], superseded=True)
             if schedule is not None:
                 summary = schedule_summary(schedule)
                 plan = PlanRow(base_step=step, stale=stale, reason=reason, summary=summary,
@@ -411,8 +455,15 @@ class Store:
                     view = car_plan_view(schedule.plan_of(car.id), car, version=version, base_step=step, clock=clock,
                                          stale=stale, solved_at=now, unserved_reason=unserved.get(car.id))
                     s.add(CarPlanRow(version=version, car_id=car.id, body=view))
+                for car, why in snap.invalid:
+                    view = car_plan_view(None, car, version=version, base_step=step, clock=clock, stale=stale,
+                                         solved_at=now, unserved_reason=why)
+                    s.add(CarPlanRow(version=version, car_id=car.id, body=view))
             arrived_ids = {a.car_id for a in arrivals}
             active = {r.id: r for r in s.scalars(select(CarRow).where(CarRow.id.in_(list(snap.state_ids))))}
+            latest_ids = {car_id: (st.id if st is not None else None)
+                          for car_id in snap.state_ids for st in [self._latest_state(s, car_id)]}
+            arrivals = [a for a in arrivals if latest_ids.get(a.car_id) == snap.state_ids[a.car_id]]
             for a in arrivals:
                 row = active.get(a.car_id)
                 if row is None or row.status != "active":
@@ -425,14 +476,14 @@ class Store:
                 row = active.get(car_id)
                 if row is None or row.status != "active" or car_id in arrived_ids:
                     continue
-                latest = self._latest_state(s, car_id)
-                if latest is not None and latest.id != snap.state_ids.get(car_id):
+                if latest_ids.get(car_id) != snap.state_ids.get(car_id):
                     continue  # telemetry arrived during the solve: it wins, re-planned next tick
+                latest = self._latest_state(s, car_id)
                 prev_w = latest.waited_steps if latest else 0
-                s.add(_state_row(car_id, step + 1, state, prev_w + waited.get(car_id, 0), "plan"))
+                s.add(_state_row(car_id, step + steps, state, prev_w + waited.get(car_id, 0), "plan"))
             meta = s.get(Meta, "clock")
             assert meta is not None
-            meta.value = {**meta.value, "step": step + 1}
+            meta.value = {**meta.value, "step": step + steps}
             summary_gap = None if schedule is None else schedule.gap
             tick = TickRow(step=step, started_at=started_at, finished_at=now,
                            duration_s=(now - started_at).total_seconds(), solve_s=solve_s, status=status,
