@@ -26,7 +26,7 @@ from service.settings import Settings
 from service.store import Snapshot, Store
 from service.worker import SolveFailed, SolverWorker, SolveTimeout
 from solver_core.problem import Car, Position, Problem
-from solver_core.rhc import advance_detailed, check, default_solver_name, shift_schedule
+from solver_core.rhc import advance_detailed, check, default_solver_name, reprice_stale, shift_schedule
 from solver_core.schedule import CarPlan, Mode, Schedule, Status, TerminationCondition
 
 log = logging.getLogger("service.loop")
@@ -56,8 +56,10 @@ def fallback_schedule(problem: Problem, previous: tuple[int, int, Schedule] | No
                 prev, status=Status(TerminationCondition.TIME_LIMIT, f"{reason}: previous plan reused"),
                 notes=[*prev.notes, f"stale: {reason}"])
             cars = {c.id: c for c in problem.cars}
-            kept = [p for p in sched.cars if p.car_id in cars and _consistent(p, cars[p.car_id])]
-            return replace(sched, cars=kept, unserved=[u for u in sched.unserved if u.car_id in cars])
+            kept = {p.car_id for p in sched.cars if p.car_id in cars and _consistent(p, cars[p.car_id])}
+            # occupancy, costs and objective for the kept cars only (the summary must not count dropped ones)
+            sched = reprice_stale(sched, kept, problem.weights)
+            return replace(sched, unserved=[u for u in sched.unserved if u.car_id in cars])
     return Schedule(solver="none", status=Status(TerminationCondition.NO_SOLUTION, reason), objective=None, bound=None,
                     gap=None, wall_seconds=0.0, horizon=problem.horizon, step_minutes=problem.step_minutes,
                     energy_step_kwh=problem.energy_step_kwh, notes=[f"stale: {reason}; no previous plan"])

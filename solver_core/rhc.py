@@ -195,9 +195,7 @@ def reprice_stale(schedule: Schedule, keep: set[str] | None = None,
                     counts[st.k] += 1
         stations.append(StationOccupancy(occ.station, occ.chargers, counts))
         total.station += w.station_deviation * sum(abs(c - w.preferred_utilisation * occ.chargers) for c in counts)
-    unserved = [u for u in schedule.unserved if keep is None or u.car_id in keep]
-    return replace(schedule, cars=cars, unserved=unserved, stations=stations, costs=total, objective=None,
-                   bound=None, gap=None)
+    return replace(schedule, cars=cars, stations=stations, costs=total, objective=None, bound=None, gap=None)
 
 
 def shift_schedule(schedule: Schedule, steps: int = 1, *, reason: str = "stale",

@@ -101,3 +101,26 @@ def test_disturbances_are_absorbed() -> None:
     run = closed_loop(_problem(), lambda q: solve(q, "exact", time_limit=20), max_ticks=60,
                       disturbances=Disturbances(energy_noise_kwh=0.3, delay_probability=0.2, seed=3))
     assert not run.violations and run.ticks > 0
+
+
+def test_loop_fallback_recounts_occupancy_for_kept_cars() -> None:
+    """A car dropped from the stale plan (it is not where the plan says) no longer counts in the summary."""
+    from dataclasses import replace
+
+    from service.loop import fallback_schedule
+    from solver_core.problem import CarState
+
+    p = _problem(24)
+    s = solve(p, "exact", time_limit=20)
+    nxt = advance(p, s, 1)
+    charging = [c for c in s.cars if any(st.mode.value == "charging" for st in c.timeline[1:])]
+    assert charging, "the example should charge someone after step 0"
+    moved = charging[0].car_id
+    cars = tuple(replace(c, state=CarState(Position.AT_NODE, c.state.energy_kwh, node=c.destination))
+                 if c.id == moved else c for c in nxt.cars)
+    stale = fallback_schedule(replace(nxt, cars=cars), (1, 0, s), 1, "test")
+    assert moved not in {c.car_id for c in stale.cars} and stale.objective is None
+    for occ in stale.stations:
+        assert occ.charging == [sum(1 for c in stale.cars if c.timeline[k].mode.value == "charging"
+                                    and c.timeline[k].node == occ.station) for k in range(stale.horizon)]
+    assert abs(stale.costs.charging_time - sum(c.cost.charging_time for c in stale.cars)) < 1e-9
