@@ -60,13 +60,15 @@ class _ArcBuffer:
         }
 
     def add(self, tail: np.ndarray, head: np.ndarray, kind: ArcKind, k: np.ndarray, steps: np.ndarray | int,
-            node: np.ndarray | int, edge: int, dlevel: int, cost: np.ndarray | float) -> None:
+            node: np.ndarray | int, edge: np.ndarray | int, dlevel: np.ndarray | int,
+            cost: np.ndarray | float) -> None:
         m = tail.size
         if m == 0:
             return
         vals = dict(tail=tail, head=head, kind=np.full(m, int(kind)), k=k,
                     steps=np.broadcast_to(steps, (m,)), node=np.broadcast_to(node, (m,)),
-                    edge=np.full(m, edge), dlevel=np.full(m, dlevel), cost=np.broadcast_to(cost, (m,)))
+                    edge=np.broadcast_to(edge, (m,)), dlevel=np.broadcast_to(dlevel, (m,)),
+                    cost=np.broadcast_to(cost, (m,)))
         for name, v in vals.items():
             self.cols[name].append(np.asarray(v))
 
@@ -101,41 +103,35 @@ def build_car_graph(disc: Discretisation, setup: CarSetup, *, wait_arc_cost: flo
     drive_unit = disc.drive_unit
     buf = _ArcBuffer()
 
-    ks = np.arange(H)
-    levels = np.arange(t.lmin, L1)
-    kk, ll = np.meshgrid(ks, levels, indexing="ij")
-    kk, ll = kk.ravel(), ll.ravel()
-    dest = setup.dest
-    for n in range(N):
-        base = kk * layer + n * L1 + ll
-        free = ll < setup.arrival_level if n == dest else np.ones(ll.size, dtype=bool)
-        buf.add(base[free], base[free] + layer, ArcKind.WAIT, kk[free], 1, n, -1, 0, wait_arc_cost)
-        g = t.gain[n][ll]
-        for d in range(1, int(t.gain[n].max(initial=0)) + 1):
-            sel = free & (g >= d)
-            cost = disc.charge_cost(car.vehicle, n, kk[sel], d)
-            buf.add(base[sel], base[sel] + layer + d, ArcKind.CHARGE, kk[sel], 1, n, -1, d, cost)
-        if n == dest:
-            sel = ll >= setup.arrival_level
-            buf.add(base[sel], np.full(int(sel.sum()), sink), ArcKind.ARRIVE, kk[sel], 0, n, -1, 0, 0.0)
-    for e in range(len(disc.network.edges)):
-        i, j, c, tau = disc.edge_tail[e], disc.edge_head[e], int(t.consumption[e]), int(disc.edge_steps[e])
-        sel = ll - c >= t.lmin
-        if i == dest:
-            sel &= ll < setup.arrival_level
-        k_e, l_e = kk[sel], ll[sel]
-        tail = k_e * layer + i * L1 + l_e
-        inside = k_e + tau <= H
-        buf.add(tail[inside], (k_e[inside] + tau) * layer + j * L1 + l_e[inside] - c, ArcKind.DRIVE,
-                k_e[inside], tau, -1, e, -c, drive_unit * tau)
-        out = ~inside
-        if out.any():
-            k_o, l_o = k_e[out], l_e[out]
-            v = values[j, l_o - c]
-            ok = np.isfinite(v)
-            k_o, l_o, v = k_o[ok], l_o[ok], v[ok]
-            buf.add(tail[out][ok], np.full(k_o.size, sink), ArcKind.DRIVE, k_o, H - k_o, -1, e, -c,
-                    drive_unit * tau + v)
+    dest, floor = setup.dest, setup.arrival_level
+    ks, levels = np.arange(H), np.arange(t.lmin, L1)
+    # Node moves, for every (step, node, level) at once.
+    kk, nn, ll = (a.ravel() for a in np.meshgrid(ks, np.arange(N), levels, indexing="ij"))
+    base = kk * layer + nn * L1 + ll
+    at_dest = nn == dest
+    free = ~at_dest | (ll < floor)  # at its destination with enough energy a car only arrives
+    buf.add(base[free], base[free] + layer, ArcKind.WAIT, kk[free], 1, nn[free], -1, 0, wait_arc_cost)
+    gain = t.gain[nn, ll]
+    for d in range(1, int(t.gain.max(initial=0)) + 1):
+        sel = free & (gain >= d)
+        buf.add(base[sel], base[sel] + layer + d, ArcKind.CHARGE, kk[sel], 1, nn[sel], -1, d,
+                disc.charge_cost(car.vehicle, nn[sel], kk[sel], d))
+    sel = at_dest & (ll >= floor)
+    buf.add(base[sel], np.full(int(sel.sum()), sink), ArcKind.ARRIVE, kk[sel], 0, nn[sel], -1, 0, 0.0)
+    # Drives, for every (step, edge, level) at once; those ending past H pay the cost-to-go.
+    kk, ee, ll = (a.ravel() for a in np.meshgrid(ks, np.arange(len(disc.network.edges)), levels, indexing="ij"))
+    c, tau, tail_n, head_n = t.consumption[ee], disc.edge_steps[ee], disc.edge_tail[ee], disc.edge_head[ee]
+    sel = (ll - c >= t.lmin) & ((tail_n != dest) | (ll < floor))
+    kk, ee, ll, c, tau, head_n = kk[sel], ee[sel], ll[sel], c[sel], tau[sel], head_n[sel]
+    tail = kk * layer + tail_n[sel] * L1 + ll
+    inside = kk + tau <= H
+    i = inside
+    buf.add(tail[i], (kk[i] + tau[i]) * layer + head_n[i] * L1 + ll[i] - c[i], ArcKind.DRIVE, kk[i], tau[i], -1,
+            ee[i], -c[i], drive_unit * tau[i])
+    v = values[head_n[~inside], ll[~inside] - c[~inside]]
+    o = np.flatnonzero(~inside)[np.isfinite(v)]
+    buf.add(tail[o], np.full(o.size, sink), ArcKind.DRIVE, kk[o], H - kk[o], -1, ee[o], -c[o],
+            drive_unit * tau[o] + values[head_n[o], ll[o] - c[o]])
     # Step H: arrive, or pay the cost-to-go.
     last = H * layer + np.arange(N)[:, None] * L1 + np.arange(L1)[None, :]
     nn, lv = np.nonzero(np.isfinite(values))
