@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
 from dataclasses import replace
 from datetime import datetime, timedelta
@@ -77,6 +78,7 @@ class RhcLoop:
         self._tick_lock = asyncio.Lock()
         self._subscribers: set[asyncio.Queue[dict[str, Any]]] = set()
         self._next_due: float | None = None
+        self._running: asyncio.Future[dict[str, Any]] | None = None  # the tick thread, awaited by stop()
         self.started_at = time.monotonic()
         self.last_error: str | None = None
 
@@ -91,6 +93,7 @@ class RhcLoop:
         return real / self.settings.accel_factor if self.settings.clock == "accelerated" else real
 
     def start(self) -> None:
+        """Start the background task (election, then ticks) when the loop is enabled."""
         if self.settings.loop_enabled:
             self._task = asyncio.create_task(self._run(), name="evsched-rhc-loop")  # reference kept
 
@@ -99,10 +102,20 @@ class RhcLoop:
         return self._task is not None and not self._task.done()
 
     async def stop(self) -> None:
+        """Stop the task, wait (bounded) for a running tick's thread, then close the worker and the lock."""
         if self._task is not None:
             self._task.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await self._task
+        running = self._running
+        if running is not None and not running.done():
+            limit = self.settings.time_budget_s + self.settings.kill_grace_s + 10.0
+            try:
+                await asyncio.wait_for(asyncio.shield(running), limit)
+            except TimeoutError:
+                log.error("a tick still runs %.0f s after stop(); closing the worker under it", limit)
+            except Exception:  # the tick failed: already logged by whoever awaited it
+                pass
         await asyncio.to_thread(self.worker.close)
         self.lock.release()
         self.leader = False
@@ -129,6 +142,17 @@ class RhcLoop:
                 if self.settings.clock == "manual":
                     await asyncio.sleep(retry)
                     continue
+                if self.settings.clock == "realtime":  # due when the wall clock reaches the store's step
+                    step, clock = await asyncio.to_thread(self.store.clock_state)
+                    wait = (clock.at(step) - utcnow()).total_seconds()
+                    self._next_due = time.monotonic() + max(0.0, wait)
+                    if wait > 0:
+                        await asyncio.sleep(min(wait, retry))
+                        continue
+                    self.metrics.lag.set(-wait)
+                    async with self._tick_lock:
+                        await self._tick_locked()
+                    continue
                 now = time.monotonic()
                 due = self._next_due if self._next_due is not None else now
                 if now < due:
@@ -154,6 +178,7 @@ class RhcLoop:
 
     # --- ticks ----------------------------------------------------------------------------------------
     async def manual_tick(self) -> dict[str, Any]:
+        """Run one tick now (POST /v1/rhc/tick); 409 when not the leader or a tick is running."""
         if not self.leader:
             raise ApiError(409, "not_leader", "this process does not run the loop (another one holds the loop lock, "
                            "or the election is pending); retry", field=None)
@@ -163,7 +188,9 @@ class RhcLoop:
             return await self._tick_locked()
 
     async def _tick_locked(self) -> dict[str, Any]:
-        result = await asyncio.to_thread(self._tick_sync)
+        # the thread cannot be cancelled: keep its future so that stop() can wait for the publish
+        self._running = asyncio.ensure_future(asyncio.to_thread(self._tick_sync))
+        result = await asyncio.shield(self._running)
         if result.get("plan_version") is not None:
             event = {k: result[k] for k in ("plan_version", "step", "stale", "status")}
             for q in list(self._subscribers):
@@ -200,15 +227,16 @@ class RhcLoop:
         started = utcnow()
         s = self.settings
         snap = self.store.snapshot(s.horizon, s.energy_step_kwh)
+        steps = self._due_steps(snap.step)
         for car, why in snap.invalid:  # planned as unserved until telemetry or a network fixes them
             log.warning("tick at step %d leaves out car %s: %s", snap.step, car.id, why)
         if snap.invalid:
             self.metrics.invalid_cars.inc(len(snap.invalid))
         if not snap.problem.cars:
             pub = self.store.publish(snap, None, stale=False, reason="no active cars", new_states={}, waited={},
-                                     arrivals=[], started_at=started, solve_s=0.0, status="idle")
+                                     arrivals=[], started_at=started, solve_s=0.0, status="idle", steps=steps)
             self.metrics.ticks.labels("idle").inc()
-            self.metrics.step.set(snap.step + 1)
+            self.metrics.step.set(snap.step + steps)
             return self._result(pub.tick_id, snap, None, "idle", False, "no active cars", 0, 0.0, started)
         sched, reason, solve_s = self._solve(snap)
         self.metrics.solve_seconds.observe(solve_s)
@@ -217,11 +245,12 @@ class RhcLoop:
             log.warning("tick at step %d falls back to the previous plan: %s", snap.step, reason)
             self.metrics.stale.inc()
             sched = fallback_schedule(snap.problem, snap.previous, snap.step, reason)
-        adv = advance_detailed(snap.problem, sched, 1) if sched.horizon >= 1 else None
+        n = min(steps, sched.horizon)
+        adv = advance_detailed(snap.problem, sched, n) if n >= 1 else None
         pub = self.store.publish(snap, sched, stale=stale, reason=reason,
                                  new_states=adv.states if adv else {}, waited=adv.waited if adv else {},
                                  arrivals=adv.arrived if adv else [], started_at=started, solve_s=solve_s,
-                                 status="stale" if stale else "ok")
+                                 status="stale" if stale else "ok", steps=max(n, 1))
         status = "stale" if stale else "ok"
         if pub.superseded:
             log.warning("tick at step %d superseded: the network changed during the solve", snap.step)
@@ -229,11 +258,20 @@ class RhcLoop:
             return self._result(pub.tick_id, snap, None, "superseded", stale, "network replaced during the tick",
                                 0, solve_s, started, sched)
         self.metrics.ticks.labels(status).inc()
-        self.metrics.step.set(snap.step + 1)
+        self.metrics.step.set(snap.step + max(n, 1))
         if pub.version is not None:
             self.metrics.plan_version.set(pub.version)
         return self._result(pub.tick_id, snap, pub.version, status, stale, reason,
                             len(adv.arrived) if adv else 0, solve_s, started, sched)
+
+    def _due_steps(self, step: int) -> int:
+        """Steps this tick commits: 1, or with the realtime clock the steps up to the wall clock's (bounded)."""
+        if self.settings.clock != "realtime":
+            return 1
+        _, clock = self.store.clock_state()
+        elapsed = (utcnow() - clock.epoch).total_seconds() / (clock.step_minutes * 60.0)
+        due = math.floor(elapsed + 1e-9)  # the step the wall clock is in: ticks for step..due are due now
+        return max(1, min(due - step + 1, self.settings.max_catchup_steps))
 
     def _result(self, tick_id: int, snap: Snapshot, version: int | None, status: str, stale: bool, reason: str,
                 n_arrived: int, solve_s: float, started: datetime, sched: Schedule | None = None) -> dict[str, Any]:

@@ -28,6 +28,8 @@ class Settings(BaseSettings):
                                 description="extra seconds before a solve that overran its budget is killed")
     solver: str = Field("default", description="solver name; 'default' = 'auto' when available, else 'exact'")
     clock: Literal["realtime", "accelerated", "manual"] = Field("accelerated", description="loop clock mode")
+    max_catchup_steps: int = Field(12, ge=1, le=2000, description="realtime clock: most steps one tick commits "
+                                   "to catch up with the wall clock after a slow tick or a restart")
     accel_factor: float = Field(60.0, gt=0, le=100_000, description="accelerated clock: simulated s per real s")
     api_key: str | None = Field(None, description="when set, admin endpoints need header X-API-Key")
     loop_enabled: bool = Field(True, description="run the background loop (when elected)")
