@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -75,6 +76,7 @@ class BodyLimit:
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
+    """The FastAPI app: store, loop and solver workers started in the lifespan, routes, error handlers."""
     settings = settings or Settings()
 
     @asynccontextmanager
@@ -85,12 +87,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         loop = RhcLoop(settings, store, metrics)
         app.state.store, app.state.metrics, app.state.loop = store, metrics, loop
         app.state.oneshot = SolverWorker("oneshot")
+        app.state.oneshot.start_background()  # imported before the first POST /v1/solve, not during it
         loop.start()
         try:
             yield
         finally:
             await loop.stop()
-            app.state.oneshot.close()
+            await asyncio.to_thread(app.state.oneshot.close)
             store.dispose()
 
     app = FastAPI(

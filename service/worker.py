@@ -1,6 +1,7 @@
 """Solves run in a separate, spawned worker process: requests never wait on the CPU-bound solve,
 and a solve that overruns its budget is killed (with its whole process group) and the worker
-restarted on the next call. One persistent worker avoids re-importing cvxpy on every tick."""
+re-spawned at once, in the background (its start-up never counts against a solve's deadline).
+One persistent worker avoids re-importing cvxpy on every tick."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from solver_core.problem import Problem
 from solver_core.schedule import Schedule
 
 log = logging.getLogger("service.worker")
+STARTUP_TIMEOUT_S = 120.0  # spawn + import of the solver stack
 
 
 class SolveTimeout(RuntimeError):
@@ -44,6 +46,7 @@ def _worker_main(conn: Any) -> None:
 
     from solver_core.solvers.registry import solve
 
+    conn.send(("ready", None))  # imports done: the parent starts deadlines only from here
     while True:
         try:
             msg = conn.recv()
@@ -67,11 +70,29 @@ class SolverWorker:
         self._proc: Any = None
         self._conn: Any = None
         self._lock = threading.Lock()
+        self._closed = False
         self.kills = 0
 
     def start(self) -> None:
+        """Spawn the worker (if not running) and wait until it has imported the solvers."""
         with self._lock:
-            self._ensure()
+            if not self._closed:
+                self._ensure()
+
+    def start_background(self) -> None:
+        """`start` in a daemon thread: solves wait for it on the lock, their deadline starts after."""
+        threading.Thread(target=self._start_and_watch, name=f"evsched-{self.name}-spawn", daemon=True).start()
+
+    def _start_and_watch(self) -> None:
+        try:
+            self.start()
+        except Exception:
+            log.exception("could not start the %s worker", self.name)
+            return
+        # PR_SET_PDEATHSIG fires when the *thread* that spawned the worker ends: stay until it is replaced
+        proc = self._proc
+        while proc is not None and self._proc is proc and not self._closed:
+            time.sleep(0.5)
 
     def _ensure(self) -> None:
         if self._proc is not None and self._proc.is_alive():
@@ -83,6 +104,19 @@ class SolverWorker:
         proc.start()
         child.close()
         self._proc, self._conn = proc, parent
+        t0 = time.monotonic()
+        while not parent.poll(0.5):  # the import time never counts against a solve's deadline
+            if not proc.is_alive() or time.monotonic() - t0 > STARTUP_TIMEOUT_S:
+                self._kill()
+                raise SolveFailed("solver worker did not start")
+        try:
+            tag, _ = parent.recv()
+        except (EOFError, OSError) as exc:
+            self._kill()
+            raise SolveFailed(f"solver worker did not start: {exc}") from exc
+        if tag != "ready":
+            self._kill()
+            raise SolveFailed(f"solver worker sent {tag!r} instead of 'ready'")
 
     def _kill(self) -> None:
         proc = self._proc
@@ -99,31 +133,37 @@ class SolverWorker:
 
     def solve(self, problem: Problem, solver: str, time_limit: float, deadline: float) -> Schedule:
         """The schedule, or SolveTimeout after `deadline` seconds (the worker is killed)."""
-        with self._lock:
-            self._ensure()
-            t0 = time.monotonic()
-            try:
-                self._conn.send((problem, solver, time_limit))
-                while True:
-                    left = deadline - (time.monotonic() - t0)
-                    if left <= 0:
-                        self.kills += 1
-                        self._kill()
-                        raise SolveTimeout(f"no answer within {deadline:.1f} s; worker killed")
-                    if self._conn.poll(min(left, 0.5)):
-                        tag, payload = self._conn.recv()
-                        break
-                    if not self._proc.is_alive():
-                        self._kill()
-                        raise SolveFailed("solver worker died")
-            except (EOFError, OSError, BrokenPipeError) as exc:
-                self._kill()
-                raise SolveFailed(f"solver worker lost: {exc}") from exc
+        try:
+            with self._lock:
+                self._ensure()
+                t0 = time.monotonic()  # after _ensure: a fresh worker's start-up is not part of the deadline
+                try:
+                    self._conn.send((problem, solver, time_limit))
+                    while True:
+                        left = deadline - (time.monotonic() - t0)
+                        if left <= 0:
+                            self.kills += 1
+                            self._kill()
+                            raise SolveTimeout(f"no answer within {deadline:.1f} s; worker killed")
+                        if self._conn.poll(min(left, 0.5)):
+                            tag, payload = self._conn.recv()
+                            break
+                        if not self._proc.is_alive():
+                            self._kill()
+                            raise SolveFailed("solver worker died")
+                except (EOFError, OSError, BrokenPipeError) as exc:
+                    self._kill()
+                    raise SolveFailed(f"solver worker lost: {exc}") from exc
+        finally:
+            if self._proc is None and not self._closed:  # killed or lost: re-spawn now, not in the next deadline
+                self.start_background()
         if tag == "error":
             raise SolveFailed(payload)
         return payload
 
     def close(self) -> None:
+        """Ask the worker to exit, kill it (and its process group) if it does not; no re-spawn after this."""
+        self._closed = True
         with self._lock:
             if self._proc is not None and self._proc.is_alive():
                 with contextlib.suppress(Exception):

@@ -8,6 +8,8 @@ import time
 from datetime import timedelta
 from typing import Any
 
+import pytest
+
 from service.db import Meta
 from service.loop import RhcLoop
 from service.metrics import Metrics
@@ -74,3 +76,32 @@ def test_stop_waits_for_the_running_tick(tmp_path: Any) -> None:
         asyncio.run(main())
     finally:
         store.dispose()
+
+
+def test_worker_respawns_after_a_kill_outside_the_deadline() -> None:
+    """A killed worker is replaced at once; the next solve's deadline does not pay for its imports."""
+    import json
+    from pathlib import Path
+
+    from service.worker import SolverWorker, SolveTimeout
+    from solver_core.loaders.json_format import ProblemDoc
+
+    doc = json.loads((Path(__file__).resolve().parents[2] / "solver_core/data/example.json").read_text())
+    doc["horizon"] = 12
+    problem = ProblemDoc.model_validate(doc).to_problem()
+    w = SolverWorker("test")
+    try:
+        w.start()
+        first = w._proc
+        with pytest.raises(SolveTimeout):
+            w.solve(problem, "exact", 5.0, 0.001)  # far too short: killed
+        assert w.kills == 1
+        t0 = time.monotonic()
+        while (w._proc is None or w._proc is first) and time.monotonic() - t0 < 60:
+            time.sleep(0.05)
+        assert w._proc is not None and w._proc is not first and w._proc.is_alive()  # re-spawned without a call
+        w.start()  # wait until it has imported the solvers
+        sched = w.solve(problem, "exact", 5.0, 5.0)  # a solve this small fits well in 5 s once imported
+        assert sched.cars
+    finally:
+        w.close()
