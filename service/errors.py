@@ -30,7 +30,7 @@ class ApiError(Exception):
 
 _TITLES = {400: "Bad request", 401: "Unauthorized", 404: "Not found", 405: "Method not allowed",
            406: "Not acceptable", 409: "Conflict", 413: "Content too large", 415: "Unsupported media type",
-           422: "Unprocessable content", 500: "Internal error"}
+           422: "Unprocessable content", 500: "Internal error", 503: "Service unavailable"}
 
 
 def problem_body(status: int, code: str, detail: str, field: str | None = None, title: str | None = None,

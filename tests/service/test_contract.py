@@ -234,3 +234,28 @@ def test_one_loop_per_store(db_url: str) -> None:
             ca.__exit__(None, None, None)  # the leader goes away
             wait_leader(b)
             assert cb.post("/v1/rhc/tick").json()["plan_version"] == 1
+
+
+def test_one_shot_solve_busy(tmp_path: Any) -> None:
+    """A second one-shot solve while one runs gets 503 'busy' (it does not queue without limit)."""
+    import threading
+
+    app = create_app(settings_for(f"sqlite:///{tmp_path}/b.sqlite3", loop_enabled=False))
+    doc = json.loads((__import__("pathlib").Path(__file__).parents[2] / "solver_core/data/example.json")
+                     .read_text())
+    doc["horizon"] = 12
+    with TestClient(app) as c:
+        real = app.state.oneshot.solve
+
+        def slow(*a: Any, **kw: Any) -> Any:
+            time.sleep(2.5)
+            return real(*a, **kw)
+
+        app.state.oneshot.solve = slow
+        first: dict[str, Any] = {}
+        t = threading.Thread(target=lambda: first.update(r=c.post("/v1/solve", json=doc)))
+        t.start()
+        time.sleep(0.5)
+        _problem(c.post("/v1/solve", json=doc), 503, "busy")
+        t.join()
+        assert first["r"].status_code == 200 and first["r"].json()["status"]["termination"] == "optimal"
