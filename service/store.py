@@ -45,6 +45,7 @@ BUNDLED_NETWORK = Path(__file__).resolve().parents[1] / "solver_core" / "data" /
 
 
 def request_hash(body: Any) -> str:
+    """SHA-256 of the canonical JSON of a request body (idempotency keys)."""
     return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":"), default=str).encode()).hexdigest()
 
 
@@ -78,6 +79,7 @@ class Store:
 
     # --- setup ------------------------------------------------------------------------------------
     def init(self) -> None:
+        """Create the tables and, on a fresh store, the clock and the initial network."""
         Base.metadata.create_all(self.engine)
         with self.session.begin() as s:
             if s.get(Meta, "clock") is None:
@@ -99,10 +101,12 @@ class Store:
                 s.add(NetworkRow(doc=doc.model_dump(mode="json")))
 
     def dispose(self) -> None:
+        """Close the engine's connections."""
         self.engine.dispose()
 
     # --- clock --------------------------------------------------------------------------------------
     def clock_state(self, s: Session | None = None) -> tuple[int, Clock]:
+        """(current step, Clock) of the loop."""
         if s is None:
             with self.session() as s2:
                 return self.clock_state(s2)
@@ -155,6 +159,7 @@ class Store:
             return row.version
 
     def set_chargers(self, node_id: str, chargers: int) -> dict[str, Any]:
+        """Set a station's chargers in service (at most the installed ones); returns the station."""
         _, net, _ = self.network()
         if not net.has_node(node_id) or net.nodes[net.node_index(node_id)].station is None:
             raise ApiError(404, "station_not_found", f"no station at node {node_id!r}", field="station_id")
@@ -172,6 +177,7 @@ class Store:
         return self.station(node_id)
 
     def installed_chargers(self, node_id: str) -> int:
+        """Chargers installed at a node according to the uploaded network document."""
         _, _, doc = self.network()
         for n in doc["nodes"]:
             if n["id"] == node_id and n.get("station"):
@@ -179,6 +185,7 @@ class Store:
         return 0
 
     def station(self, node_id: str) -> dict[str, Any]:
+        """One station with installed and in-service chargers; 404 when there is none."""
         _, net, _ = self.network()
         if not net.has_node(node_id) or net.nodes[net.node_index(node_id)].station is None:
             raise ApiError(404, "station_not_found", f"no station at node {node_id!r}", field="station_id")
@@ -189,6 +196,7 @@ class Store:
                 "chargers_in_service": st.chargers, "power_kw": st.power_kw}
 
     def stations(self) -> list[dict[str, Any]]:
+        """Every station of the current network."""
         _, net, _ = self.network()
         return [self.station(n.id) for n in net.nodes if n.station is not None]
 
@@ -198,6 +206,7 @@ class Store:
                          .order_by(CarStateRow.id.desc()).limit(1)).first()
 
     def idempotent(self, key: str, body_hash: str) -> tuple[int, dict[str, Any]] | None:
+        """The stored (status, body) for an Idempotency-Key; 409 when reused with another body."""
         with self.session() as s:
             row = s.get(IdempotencyRow, key)
             if row is None:
@@ -240,6 +249,7 @@ class Store:
             raise ApiError(409, "car_exists", f"a car with id {car.id!r} exists", field="id") from None
 
     def car(self, car_id: str) -> dict[str, Any]:
+        """The view of one car; 404 when unknown or deleted."""
         with self.session() as s:
             row = s.get(CarRow, car_id)
             if row is None or row.status == "deleted":
@@ -267,6 +277,7 @@ class Store:
                 "arrival": arrival}
 
     def cars(self, status: str | None, limit: int, offset: int) -> tuple[int, list[dict[str, Any]]]:
+        """(total, page of car views), optionally filtered by status."""
         with self.session() as s:
             q = select(CarRow).where(CarRow.status != "deleted")
             if status:
@@ -277,6 +288,7 @@ class Store:
             return total, [self._car_view(s, r, clock) for r in rows]
 
     def delete_car(self, car_id: str) -> None:
+        """Mark a car deleted; 404 when unknown."""
         with self.session.begin() as s:
             row = s.get(CarRow, car_id)
             if row is None or row.status == "deleted":
@@ -284,6 +296,7 @@ class Store:
             row.status = "deleted"
 
     def add_telemetry(self, car_id: str, state: CarState, payload: dict[str, Any]) -> int:
+        """Record telemetry as the car's latest state; returns the current step."""
         with self.session.begin() as s:
             row = s.get(CarRow, car_id)
             if row is None or row.status == "deleted":
@@ -302,6 +315,7 @@ class Store:
             return step
 
     def car_vehicle(self, car_id: str) -> tuple[Vehicle, CarRow]:
+        """The car's Vehicle and row; 404 when unknown or deleted."""
         with self.session() as s:
             row = s.get(CarRow, car_id)
             if row is None or row.status == "deleted":
@@ -310,6 +324,7 @@ class Store:
 
     # --- plans --------------------------------------------------------------------------------------
     def car_plan(self, car_id: str) -> dict[str, Any]:
+        """The car's latest plan view (or an awaiting-first-solve placeholder)."""
         with self.session() as s:
             row = s.get(CarRow, car_id)
             if row is None or row.status == "deleted":
@@ -331,14 +346,17 @@ class Store:
             return body
 
     def latest_plan(self) -> PlanRow | None:
+        """The newest plan row, if any."""
         with self.session() as s:
             return s.scalars(select(PlanRow).order_by(PlanRow.version.desc()).limit(1)).first()
 
     def latest_version(self) -> int | None:
+        """The newest plan version, if any."""
         with self.session() as s:
             return s.scalar(select(func.max(PlanRow.version)))
 
     def plan(self, version: int) -> PlanRow:
+        """The plan row of `version`; 404 when unknown."""
         with self.session() as s:
             row = s.get(PlanRow, version)
             if row is None:
@@ -346,6 +364,7 @@ class Store:
             return row
 
     def schedule_of(self, row: PlanRow) -> Schedule:
+        """The Schedule stored in a plan row (the last one is cached)."""
         cache = self._schedule_cache
         if cache is not None and cache[0] == row.version:
             return cache[1]
@@ -354,15 +373,18 @@ class Store:
         return sched
 
     def ticks(self, limit: int) -> list[TickRow]:
+        """The most recent tick rows, newest first."""
         with self.session() as s:
             return list(s.scalars(select(TickRow).order_by(TickRow.id.desc()).limit(limit)))
 
     def last_good_tick(self) -> TickRow | None:
+        """The newest tick that was ok or idle."""
         with self.session() as s:
             return s.scalars(select(TickRow).where(TickRow.status.in_(("ok", "idle")))
                              .order_by(TickRow.id.desc()).limit(1)).first()
 
     def car_counts(self) -> dict[str, int]:
+        """Number of cars by status."""
         with self.session() as s:
             rows = s.execute(select(CarRow.status, func.count()).group_by(CarRow.status)).all()
             return {str(k): int(v) for k, v in rows}

@@ -34,6 +34,7 @@ def create_car(body: CarCreate, store: StoreDep, loop: LoopDep, response: Respon
                idempotency_key: Annotated[str | None, Header(max_length=255, description=
                                                              "same key + same body replays the first answer")] = None,
                ) -> Any:
+    """POST /v1/cars: validate and store a car (Idempotency-Key supported)."""
     try:
         vehicle = (body.vehicle or VehicleDoc()).to_vehicle()
     except ModelError as exc:
@@ -51,6 +52,7 @@ def create_car(body: CarCreate, store: StoreDep, loop: LoopDep, response: Respon
         idem = (idempotency_key, request_hash(body.model_dump(mode="json")))
 
     def build(c: Car, step: int, clock: Clock) -> dict[str, Any]:
+        """The response body for the stored car."""
         nxt = loop.next_solve_at()
         return CarCreated(id=c.id, created_step=step, next_solve_at=nxt,
                           plan_url=f"/v1/cars/{c.id}/plan").model_dump(mode="json")
@@ -66,29 +68,34 @@ def create_car(body: CarCreate, store: StoreDep, loop: LoopDep, response: Respon
 def list_cars(store: StoreDep, status: Literal["active", "arrived"] | None = None,
               limit: Annotated[int, Query(ge=1, le=1000)] = 100,
               offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0) -> CarList:
+    """GET /v1/cars: a page of cars."""
     total, items = store.cars(status, limit, offset)
     return CarList(items=[CarOut.model_validate(i) for i in items], total=total, limit=limit, offset=offset)
 
 
 @router.get("/{car_id}", response_model=CarOut, summary="A car, its current state and its arrival")
 def get_car(car_id: str, store: StoreDep) -> CarOut:
+    """GET /v1/cars/{id}."""
     return CarOut.model_validate(store.car(car_id))
 
 
 @router.delete("/{car_id}", status_code=204, summary="Withdraw a car (it is no longer planned)")
 def delete_car(car_id: str, store: StoreDep) -> Response:
+    """DELETE /v1/cars/{id}."""
     store.delete_car(car_id)
     return Response(status_code=204)
 
 
 @router.get("/{car_id}/plan", response_model=CarPlanOut, summary="The car's plan in the latest version")
 def get_plan(car_id: str, store: StoreDep) -> Any:
+    """GET /v1/cars/{id}/plan: the car's latest plan."""
     return JSONResponse(store.car_plan(car_id))
 
 
 @router.post("/{car_id}/telemetry", status_code=202, response_model=TelemetryAccepted,
              responses={409: ERRORS[409]}, summary="Report position and energy; re-planned from it next tick")
 def telemetry(car_id: str, body: Telemetry, store: StoreDep) -> TelemetryAccepted:
+    """POST /v1/cars/{id}/telemetry: the car's observed state, used by the next tick."""
     vehicle, row = store.car_vehicle(car_id)
     energy = body.energy_kwh if body.energy_kwh is not None else float(body.soc or 0.0) * vehicle.capacity_kwh
     state = CarState(Position(body.position), energy, node=body.node if body.position != "on_edge" else None,

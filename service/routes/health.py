@@ -16,12 +16,14 @@ router = APIRouter(tags=["health"])
 
 @router.get("/healthz", response_model=Health, summary="Alive")
 def healthz() -> Health:
+    """Liveness: the process answers."""
     return Health()
 
 
 @router.get("/readyz", response_model=Ready, responses={503: {"model": Ready, "description": "not ready"}},
             summary="Ready: network loaded, loop alive, last good solve recent")
 def readyz(store: StoreDep, loop: LoopDep, settings: SettingsDep, response: Response) -> Any:
+    """Readiness: store reachable, loop alive and recent enough."""
     checks: dict[str, bool] = {}
     detail = []
     try:
@@ -54,6 +56,7 @@ def readyz(store: StoreDep, loop: LoopDep, settings: SettingsDep, response: Resp
 @router.get("/metrics", response_class=Response, responses={200: {"content": {"text/plain": {}}}},
             summary="Prometheus metrics")
 def metrics(metrics: MetricsDep, store: StoreDep) -> Response:
+    """Prometheus metrics."""
     counts = store.car_counts()
     for state in ("active", "arrived", "deleted"):
         metrics.cars.labels(state).set(counts.get(state, 0))

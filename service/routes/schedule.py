@@ -25,6 +25,7 @@ def get_schedule(store: StoreDep, response: Response,
                  if_none_match: Annotated[str | None, Header(max_length=1024)] = None,
                  include_schedule: Annotated[bool, Query(description="include the full solver schedule")] = True,
                  ) -> Any:
+    """GET /v1/schedule: the latest plan's summary (ETag / If-None-Match)."""
     row = store.latest_plan()
     if row is None:
         raise ApiError(404, "no_plan_yet", "no plan has been published yet (the loop has not ticked with cars)")
@@ -44,6 +45,7 @@ def get_schedule(store: StoreDep, response: Response,
 @router.get("/versions/{version}", response_model=PlanVersionOut,
             summary="A published plan version with the Problem it answers (for audit and replay)")
 def get_version(version: Annotated[int, Path(ge=1, le=2**31 - 1)], store: StoreDep) -> Any:
+    """GET /v1/schedule/versions/{v}: one plan version with its problem and schedule."""
     row = store.plan(version)
     return PlanVersionOut.model_validate({"version": row.version, "base_step": row.base_step, "stale": row.stale,
                                           "problem": json.loads(row.problem),
@@ -56,9 +58,11 @@ def get_version(version: Annotated[int, Path(ge=1, le=2**31 - 1)], store: StoreD
 async def events(request: Request, loop: LoopDep, store: StoreDep, settings: SettingsDep,
                  max_events: Annotated[int | None, Query(ge=1, le=100_000, description="close after N events")] = None,
                  ) -> StreamingResponse:
+    """GET /v1/schedule/events: server-sent events for new plan versions."""
     queue = loop.subscribe()
 
     async def stream() -> Any:
+        """The event stream, with keep-alive comments."""
         sent = 0
         try:
             yield "retry: 3000\n\n"

@@ -13,17 +13,20 @@ StationId = Annotated[str, Path(description="node id of the station", examples=[
 
 @router.get("", response_model=list[StationOut], summary="Stations and chargers in service")
 def list_stations(store: StoreDep) -> Any:
+    """GET /v1/stations."""
     return store.stations()
 
 
 @router.get("/{station_id}", response_model=StationOut, summary="One station")
 def get_station(station_id: StationId, store: StoreDep) -> Any:
+    """GET /v1/stations/{id}."""
     return store.station(station_id)
 
 
 @router.patch("/{station_id}", response_model=StationOut, dependencies=[Admin],
               summary="Set the chargers in service (used from the next tick)")
 def patch_station(station_id: StationId, body: StationPatch, store: StoreDep) -> Any:
+    """PATCH /v1/stations/{id}: chargers in service."""
     return store.set_chargers(station_id, body.chargers_in_service)
 
 
@@ -31,6 +34,7 @@ def patch_station(station_id: StationId, body: StationPatch, store: StoreDep) ->
             summary="Occupancy per step in the latest plan; ?format=ocpp: OCPP 2.0.1 SetChargingProfile requests")
 def station_schedule(station_id: StationId, store: StoreDep,
                      format: Annotated[Literal["json", "ocpp"], Query(description="json or ocpp")] = "json") -> Any:
+    """GET /v1/stations/{id}/schedule: occupancy per step, or OCPP charging profiles."""
     from service.convert import ocpp_profiles
 
     st = store.station(station_id)

@@ -9,22 +9,14 @@ from pathlib import Path
 
 import pytest
 
+from solver_core.check import check_schedule
 from solver_core.loaders.json_format import ProblemDoc, schedule_from_json
 from tests.service.live import LiveServer
 
 pytestmark = pytest.mark.slow
 
 
-def _checker():
-    try:
-        from solver_core.check import check_schedule
-    except ImportError:  # pragma: no cover
-        pytest.skip("solver_core.check is not available yet")
-    return check_schedule
-
-
 def test_twenty_cars_until_all_arrive(tmp_path: Path) -> None:
-    check_schedule = _checker()
     rng = random.Random(7)
     nodes = ["1", "2", "3", "4", "5"]
     with LiveServer(f"sqlite:///{tmp_path}/e2e.sqlite3", tmp_path) as srv, srv.client() as c:
