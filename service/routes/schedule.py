@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import time
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Header, Path, Query, Request, Response
@@ -63,25 +64,37 @@ async def events(request: Request, loop: LoopDep, store: StoreDep, settings: Set
 
     async def stream() -> Any:
         """The event stream, with keep-alive comments."""
-        sent = 0
+        sent, last_version = 0, 0
+        poll_s = min(settings.sse_heartbeat_s, 2.0)  # a worker not running the loop learns of plans by polling
+        quiet_since = time.monotonic()
+
+        async def from_store() -> dict[str, Any] | None:
+            latest = await asyncio.to_thread(store.latest_plan)
+            if latest is None or latest.version <= last_version:
+                return None
+            return {"plan_version": latest.version, "step": latest.base_step, "stale": latest.stale,
+                    "status": "stale" if latest.stale else "ok"}
+
         try:
             yield "retry: 3000\n\n"
-            latest = await asyncio.to_thread(store.latest_plan)
-            if latest is not None:
-                data = {"plan_version": latest.version, "step": latest.base_step, "stale": latest.stale,
-                        "status": "stale" if latest.stale else "ok"}
-                yield f"event: plan\nid: {latest.version}\ndata: {json.dumps(data)}\n\n"
-                sent += 1
             while max_events is None or sent < max_events:
                 if await request.is_disconnected():
                     break
-                try:
-                    ev = await asyncio.wait_for(queue.get(), timeout=settings.sse_heartbeat_s)
-                except TimeoutError:
-                    yield ": keep-alive\n\n"
+                ev = await from_store() if sent == 0 and last_version == 0 else None
+                if ev is None:
+                    try:
+                        ev = await asyncio.wait_for(queue.get(), timeout=poll_s)
+                    except TimeoutError:
+                        ev = await from_store()
+                if ev is None or ev["plan_version"] <= last_version:
+                    if time.monotonic() - quiet_since >= settings.sse_heartbeat_s:
+                        yield ": keep-alive\n\n"
+                        quiet_since = time.monotonic()
                     continue
+                last_version = ev["plan_version"]
                 yield f"event: plan\nid: {ev['plan_version']}\ndata: {json.dumps(ev)}\n\n"
                 sent += 1
+                quiet_since = time.monotonic()
         finally:
             loop.unsubscribe(queue)
 

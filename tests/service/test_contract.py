@@ -218,6 +218,29 @@ def test_sse_reports_new_versions(tmp_path: Any) -> None:
         assert [e["plan_version"] for e in events] == [1, 2]
 
 
+def test_sse_on_a_follower_reports_the_leaders_versions(tmp_path: Any) -> None:
+    """A worker that does not run the loop still streams every new plan version (it polls the store)."""
+    import threading
+
+    url = f"sqlite:///{tmp_path}/f.sqlite3"
+    a, b = create_app(settings_for(url)), create_app(settings_for(url, sse_heartbeat_s=1.0))
+    with TestClient(a) as ca, TestClient(b) as cb:
+        wait_leader(a)
+        assert not b.state.loop.leader
+        ca.post("/v1/cars", json={**EXAMPLE_CAR, "id": "f1"})
+        assert ca.post("/v1/rhc/tick").status_code == 200
+
+        def later() -> None:
+            time.sleep(0.5)
+            ca.post("/v1/rhc/tick")
+
+        threading.Thread(target=later, daemon=True).start()
+        with cb.stream("GET", "/v1/schedule/events", params={"max_events": 2}) as r:
+            text = "".join(r.iter_text())
+        events = [json.loads(line[6:]) for line in text.splitlines() if line.startswith("data: ")]
+        assert [e["plan_version"] for e in events] == [1, 2]
+
+
 def test_one_loop_per_store(db_url: str) -> None:
     """Two processes' worth of apps on one store: exactly one runs the loop; the other takes over."""
     a = create_app(settings_for(db_url))
