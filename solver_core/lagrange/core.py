@@ -314,6 +314,35 @@ class Engine:
         return total, vs, us, wst
 
     # ------------------------------------------------------------------ forward simulation
+    def terminal_values(self, cars: np.ndarray, nodes: np.ndarray, levels: np.ndarray) -> np.ndarray:
+        """Cost-to-go of each of `cars` at (node, level)."""
+        out = np.zeros(cars.size)
+        for b, blk in enumerate(self.blocks):
+            sel = self.block_of[cars] == b
+            if sel.any():
+                out[sel] = blk.vctg[nodes[sel], levels[sel], self.group_of[cars[sel]]]
+        return out
+
+    def book_entries(self, cars: np.ndarray, sep: np.ndarray, dv: np.ndarray) -> np.ndarray:
+        """Add the forced rest of the edge each of `cars` starts on (cost into `sep`, occupancy into the
+        edge-count differences `dv`); return the cars whose edge outlasts the horizon (terminal paid)."""
+        ent = cars[self.entry_edge[cars] >= 0]
+        es = self.entry_steps[ent]
+        inside = np.minimum(es, self.H)
+        sep[ent] += self.vot * inside + self.du * (es - inside)
+        np.add.at(dv, (self.entry_edge[ent], np.zeros(ent.size, dtype=np.int64)), 1)
+        np.add.at(dv, (self.entry_edge[ent], inside), -1)
+        over = ent[es > self.H]
+        sep[over] += self.terminal_values(over, self.start_node[over], self.start_level[over])
+        return over
+
+    def aggregate_cost(self, r: SimResult) -> float:
+        """The objective of the separable costs, counts and waiting in `r`."""
+        cost = float(r.sep.sum()) + self.w_cong * float((r.v**2).sum())
+        if self.st_all.size:
+            cost += self.C * float(np.abs(r.U - self.rho * self.S_all[:, None]).sum())
+        return cost + self.w_wait * float(((self.w0 + r.W) ** 2 - self.w0**2).sum())
+
     def simulate(self, *, capacity: bool, record: bool = False, priority: np.ndarray | None = None,
                  true_wait: bool = False, used: np.ndarray | None = None) -> SimResult:
         """Walk every car forward along its best response under the current V.
@@ -339,19 +368,7 @@ class Engine:
         dc_l = self.drive_costs(self.mu)  # Lagrangian (decisions)
         dc_r = self.drive_costs(None)  # real
         lam_ch = self.lam[self.ch_to_all] if self.st_ch.size else np.zeros((0, H))
-        # entry arcs
-        ent = np.flatnonzero(self.entry_edge >= 0)
-        if ent.size:
-            es = self.entry_steps[ent]
-            inside = np.minimum(es, H)
-            sep[ent] += self.vot * inside + self.du * (es - inside)
-            np.add.at(dv, (self.entry_edge[ent], np.zeros(ent.size, dtype=np.int64)), 1)
-            np.add.at(dv, (self.entry_edge[ent], inside), -1)
-            over = ent[es > H]
-            for c in over:  # the edge runs past the horizon: terminal at its head
-                blk = self.blocks[self.block_of[c]]
-                sep[c] += blk.vctg[node[c], level[c], self.group_of[c]]
-            done[over] = True
+        done[self.book_entries(np.arange(n), sep, dv)] = True
         if priority is None:
             priority = np.arange(n)
         for k in range(H + 1):
@@ -483,18 +500,9 @@ class Engine:
                             level[cs[sel]] -= blk.cons[e[sel]]
                     node[cs] = self.head[e]
                     tnext[cs] = k + self.tau[e]
-                    over = k + self.tau[e] > H
-                    oc = cs[over]
-                    for b, blk in enumerate(self.blocks):
-                        sel = self.block_of[oc] == b
-                        if sel.any():
-                            c2 = oc[sel]
-                            sep[c2] += blk.vctg[node[c2], level[c2], self.group_of[c2]]
+                    oc = cs[k + self.tau[e] > H]
+                    sep[oc] += self.terminal_values(oc, node[oc], level[oc])
                     done[oc] = True
-        v = np.cumsum(dv, axis=1)[:, :H]
-        cost = float(sep.sum())
-        cost += self.w_cong * float((v**2).sum())
-        if self.st_all.size:
-            cost += self.C * float(np.abs(U - self.rho * self.S_all[:, None]).sum())
-        cost += self.w_wait * float(((self.w0 + W) ** 2 - self.w0**2).sum())
-        return SimResult(sep=sep, v=v, U=U, W=W, cost=cost, decisions=decisions)
+        res = SimResult(sep=sep, v=np.cumsum(dv, axis=1)[:, :H], U=U, W=W, cost=0.0, decisions=decisions)
+        res.cost = self.aggregate_cost(res)
+        return res

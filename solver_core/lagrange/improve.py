@@ -25,16 +25,6 @@ def plan_rows(sim: SimResult) -> np.ndarray:
     return np.stack([np.concatenate([d[i] for d in sim.decisions]) for i in range(6)], axis=1).astype(np.int64)
 
 
-def _terminal(eng: Engine, cars: np.ndarray, nodes: np.ndarray, levels: np.ndarray) -> np.ndarray:
-    """Cost-to-go of each car at (node, level)."""
-    out = np.zeros(cars.size)
-    for b, blk in enumerate(eng.blocks):
-        sel = eng.block_of[cars] == b
-        if sel.any():
-            out[sel] = blk.vctg[nodes[sel], levels[sel], eng.group_of[cars[sel]]]
-    return out
-
-
 def evaluate(eng: Engine, rows: np.ndarray, cars: np.ndarray) -> SimResult:
     """Separable cost, edge and station counts, and waiting of `cars` under the decision `rows` (theirs
     only); `cost` is the aggregate objective when `cars` are all the cars."""
@@ -43,14 +33,7 @@ def evaluate(eng: Engine, rows: np.ndarray, cars: np.ndarray) -> SimResult:
     sep = np.zeros(n)
     dv = np.zeros((eng.E, H + 1))
     U = np.zeros((eng.st_all.size, H), dtype=np.int64)
-    ent = cars[eng.entry_edge[cars] >= 0]
-    es = eng.entry_steps[ent]
-    inside = np.minimum(es, H)
-    sep[ent] += eng.vot * inside + eng.du * (es - inside)
-    np.add.at(dv, (eng.entry_edge[ent], np.zeros(ent.size, dtype=np.int64)), 1)
-    np.add.at(dv, (eng.entry_edge[ent], inside), -1)
-    over = ent[es > H]
-    sep[over] += _terminal(eng, over, eng.start_node[over], eng.start_level[over])
+    eng.book_entries(cars, sep, dv)
     d = kind == K_DRIVE
     c, e, kk = car[d], arg[d], k[d]
     np.add.at(sep, c, eng.drive_costs(None)[e, kk])
@@ -61,7 +44,7 @@ def evaluate(eng: Engine, rows: np.ndarray, cars: np.ndarray) -> SimResult:
     for b, blk in enumerate(eng.blocks):
         sel = eng.block_of[c] == b
         cons[sel] = blk.cons[e[sel]]
-    np.add.at(sep, c[past], _terminal(eng, c[past], eng.head[e[past]], (level[d] - cons)[past]))
+    np.add.at(sep, c[past], eng.terminal_values(c[past], eng.head[e[past]], (level[d] - cons)[past]))
     ch = kind == K_CHARGE
     c, nn, kk, dd = car[ch], node[ch], k[ch], arg[ch]
     for b, blk in enumerate(eng.blocks):
@@ -69,20 +52,12 @@ def evaluate(eng: Engine, rows: np.ndarray, cars: np.ndarray) -> SimResult:
         np.add.at(sep, c[sel], blk.cc[eng.ch_row[nn[sel]], kk[sel], dd[sel]])
     np.add.at(U, (eng.st_row[nn], kk), 1)
     end = kind == K_END
-    np.add.at(sep, car[end], _terminal(eng, car[end], node[end], level[end]))
+    np.add.at(sep, car[end], eng.terminal_values(car[end], node[end], level[end]))
     W = np.bincount(car[kind == K_WAIT], minlength=n).astype(np.int64)
     v = np.cumsum(dv, axis=1)[:, :H]
     res = SimResult(sep=sep, v=v, U=U, W=W, cost=0.0, decisions=[tuple(rows.T.copy())])
-    res.cost = aggregate_cost(eng, res)
+    res.cost = eng.aggregate_cost(res)
     return res
-
-
-def aggregate_cost(eng: Engine, r: SimResult) -> float:
-    """The objective of separable costs, counts and waiting in `r`."""
-    cost = float(r.sep.sum()) + eng.w_cong * float((r.v**2).sum())
-    if eng.st_all.size:
-        cost += eng.C * float(np.abs(r.U - eng.rho * eng.S_all[:, None]).sum())
-    return cost + eng.w_wait * float(((eng.w0 + r.W) ** 2 - eng.w0**2).sum())
 
 
 def _wait_price(eng: Engine, waited: np.ndarray) -> float:
@@ -150,7 +125,7 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
                 new = evaluate(eng, new_rows, grp.cars)
                 cand = SimResult(sep=others.sep + new.sep, v=others.v + new.v, U=others.U + new.U,
                                  W=others.W + new.W, cost=0.0, decisions=[])
-                cand.cost = aggregate_cost(eng, cand)
+                cand.cost = eng.aggregate_cost(cand)
                 if cand.cost < cur.cost - 1e-9 * max(1.0, abs(cur.cost)):
                     rows = np.concatenate([rows[~mine], new_rows])
                     cand.decisions = [tuple(rows.T.copy())]
