@@ -198,47 +198,40 @@ def test_network_upload(tmp_path: Any) -> None:
         assert c.get("/v1/network").json()["name"] == "two"
 
 
+def _versions_streamed(leader: TestClient, reader: TestClient) -> list[int]:
+    """Submit a car and tick once on `leader`, tick again while `reader` streams two SSE events;
+    return the plan versions the events carry."""
+    import threading
+
+    leader.post("/v1/cars", json={**EXAMPLE_CAR, "id": "sse-car"})
+    assert leader.post("/v1/rhc/tick").status_code == 200
+
+    def later() -> None:
+        time.sleep(0.5)
+        leader.post("/v1/rhc/tick")
+
+    threading.Thread(target=later, daemon=True).start()
+    with reader.stream("GET", "/v1/schedule/events", params={"max_events": 2}) as r:
+        assert r.headers["content-type"].startswith("text/event-stream")
+        text = "".join(r.iter_text())
+    return [json.loads(line[6:])["plan_version"] for line in text.splitlines() if line.startswith("data: ")]
+
+
 def test_sse_reports_new_versions(tmp_path: Any) -> None:
     app = create_app(settings_for(f"sqlite:///{tmp_path}/e.sqlite3"))
     with TestClient(app) as c:
         wait_leader(app)
-        c.post("/v1/cars", json={**EXAMPLE_CAR, "id": "e1"})
-        assert c.post("/v1/rhc/tick").status_code == 200
-        import threading
-
-        def later() -> None:
-            time.sleep(0.5)
-            c.post("/v1/rhc/tick")
-
-        threading.Thread(target=later, daemon=True).start()
-        with c.stream("GET", "/v1/schedule/events", params={"max_events": 2}) as r:
-            assert r.headers["content-type"].startswith("text/event-stream")
-            text = "".join(r.iter_text())
-        events = [json.loads(line[6:]) for line in text.splitlines() if line.startswith("data: ")]
-        assert [e["plan_version"] for e in events] == [1, 2]
+        assert _versions_streamed(c, c) == [1, 2]
 
 
 def test_sse_on_a_follower_reports_the_leaders_versions(tmp_path: Any) -> None:
     """A worker that does not run the loop still streams every new plan version (it polls the store)."""
-    import threading
-
     url = f"sqlite:///{tmp_path}/f.sqlite3"
     a, b = create_app(settings_for(url)), create_app(settings_for(url, sse_heartbeat_s=1.0))
     with TestClient(a) as ca, TestClient(b) as cb:
         wait_leader(a)
         assert not b.state.loop.leader
-        ca.post("/v1/cars", json={**EXAMPLE_CAR, "id": "f1"})
-        assert ca.post("/v1/rhc/tick").status_code == 200
-
-        def later() -> None:
-            time.sleep(0.5)
-            ca.post("/v1/rhc/tick")
-
-        threading.Thread(target=later, daemon=True).start()
-        with cb.stream("GET", "/v1/schedule/events", params={"max_events": 2}) as r:
-            text = "".join(r.iter_text())
-        events = [json.loads(line[6:]) for line in text.splitlines() if line.startswith("data: ")]
-        assert [e["plan_version"] for e in events] == [1, 2]
+        assert _versions_streamed(ca, cb) == [1, 2]
 
 
 def test_one_loop_per_store(db_url: str) -> None:

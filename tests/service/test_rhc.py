@@ -47,15 +47,21 @@ def test_advance_moves_cars_and_clock() -> None:
     assert shifted.horizon == 10 and shifted.cars[0].timeline[0].k == 0
 
 
-def test_controller_falls_back_to_stale_plan() -> None:
+def _crashing_on_second_call():  # type: ignore[no-untyped-def]
+    """A solve function that raises on its second call and solves exactly otherwise."""
     calls = {"n": 0}
 
-    def flaky(problem, limit):
+    def flaky(problem, limit):  # type: ignore[no-untyped-def]
         calls["n"] += 1
         if calls["n"] == 2:
             raise RuntimeError("solver crashed")
         return solve(problem, "exact", time_limit=limit)
 
+    return flaky
+
+
+def test_controller_falls_back_to_stale_plan() -> None:
+    flaky = _crashing_on_second_call()
     ctl = RecedingHorizonController(_problem(), time_budget=20, solve_fn=flaky)
     assert not ctl.tick().stale
     r = ctl.tick()
@@ -66,14 +72,7 @@ def test_controller_falls_back_to_stale_plan() -> None:
 
 def test_fallback_after_multi_step_tick_is_aligned() -> None:
     """After tick(steps=2) a failing solve reuses the previous plan shifted by 2, not 1."""
-    calls = {"n": 0}
-
-    def flaky(problem, limit):
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise RuntimeError("solver crashed")
-        return solve(problem, "exact", time_limit=limit)
-
+    flaky = _crashing_on_second_call()
     ctl = RecedingHorizonController(_problem(), time_budget=20, solve_fn=flaky)
     first = ctl.tick(steps=2)
     assert not first.stale and ctl.steps_done == 2
