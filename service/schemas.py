@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from solver_core.loaders.json_format import VehicleDoc
+from solver_core.loaders.json_format import VehicleDoc, check_observed_state
 from solver_core.schedule import Schedule
 
 _STRICT = ConfigDict(extra="forbid")
@@ -53,8 +53,7 @@ class CarCreate(BaseModel):
 
     @model_validator(mode="after")
     def _one_energy(self) -> CarCreate:
-        if (self.energy_kwh is None) == (self.soc is None):
-            raise ValueError("give exactly one of energy_kwh and soc")
+        check_observed_state("at_node", None, self.origin, "origin", self.energy_kwh, self.soc)
         return self
 
 
@@ -122,12 +121,7 @@ class Telemetry(BaseModel):
 
     @model_validator(mode="after")
     def _shape(self) -> Telemetry:
-        if (self.energy_kwh is None) == (self.soc is None):
-            raise ValueError("give exactly one of energy_kwh and soc")
-        if self.position == "on_edge" and self.edge is None:
-            raise ValueError("position on_edge needs edge")
-        if self.position != "on_edge" and self.node is None:
-            raise ValueError(f"position {self.position} needs node")
+        check_observed_state(self.position, self.edge, self.node, "node", self.energy_kwh, self.soc)
         return self
 
 

@@ -121,6 +121,18 @@ class VehicleDoc(BaseModel):
         return Vehicle(**self.model_dump())
 
 
+def check_observed_state(position: str, edge: object, node: object, node_field: str, energy_kwh: object,
+                         soc: object) -> None:
+    """The rules every observed car state obeys (trip documents and telemetry): one energy figure,
+    an edge when on an edge, a node otherwise; ValueError names what is missing."""
+    if (energy_kwh is None) == (soc is None):
+        raise ValueError("give exactly one of energy_kwh and soc")
+    if position == "on_edge" and edge is None:
+        raise ValueError("position on_edge needs edge")
+    if position != "on_edge" and node is None:
+        raise ValueError(f"position {position} needs {node_field}")
+
+
 class CarDoc(BaseModel):
     """A trip: where the car is (at `origin`, plugged in, or part-way along `edge`) and where it goes."""
 
@@ -140,12 +152,7 @@ class CarDoc(BaseModel):
 
     @model_validator(mode="after")
     def _consistent(self) -> CarDoc:
-        if (self.energy_kwh is None) == (self.soc is None):
-            raise ValueError("give exactly one of energy_kwh and soc")
-        if self.position == "on_edge" and self.edge is None:
-            raise ValueError("position on_edge needs edge")
-        if self.position != "on_edge" and self.origin is None:
-            raise ValueError(f"position {self.position} needs origin")
+        check_observed_state(self.position, self.edge, self.origin, "origin", self.energy_kwh, self.soc)
         return self
 
     def to_car(self) -> Car:
