@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import random
 import statistics
 import time
 from pathlib import Path
@@ -25,22 +24,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from solver_core.loaders.json_format import load_problem_json
-from solver_core.problem import Car, CarState, Position, Problem
+from solver_core.problem import Problem
+from solver_core.scenarios import with_cars
 from solver_core.solvers.registry import get_solver
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "solver_core" / "data" / "example.json"
-
-
-def with_cars(base: Problem, n: int, seed: int = 7) -> Problem:
-    """The example network with n cars: the paper's two, then seeded random trips."""
-    rng = random.Random(seed)
-    ids = [node.id for node in base.network.nodes]
-    cars = list(base.cars[:n])
-    while len(cars) < n:
-        o, d = rng.sample(ids, 2)
-        cars.append(Car(f"car-{len(cars) + 1}", d, CarState(Position.AT_NODE, rng.uniform(14, 40), node=o), origin=o))
-    return dataclasses.replace(base, cars=tuple(cars))
 
 
 def run_one(problem: Problem, solver: str, time_limit: float) -> tuple[float, str, float | None, float | None]:

@@ -27,6 +27,8 @@ station with `chargers` plugs of `power_kw` (the data sets have no charging stat
 
 from __future__ import annotations
 
+import dataclasses
+import random
 import re
 from collections.abc import Sequence
 from functools import lru_cache
@@ -172,3 +174,15 @@ def chicago_sketch(n_cars: int, seed: int = 0, *, length_scale: float = 4.0, sta
 
 #: name -> generator, for the benchmark and the CLI.
 SCENARIOS = {"irish": irish, "sioux_falls": sioux_falls, "chicago_sketch": chicago_sketch}
+
+
+def with_cars(base: Problem, n: int, seed: int = 7) -> Problem:
+    """The bundled example (`base`) with n cars: its own first, then seeded random trips between
+    distinct nodes with 14-40 kWh (the scaling benchmark's car sweep)."""
+    rng = random.Random(seed)
+    ids = [node.id for node in base.network.nodes]
+    cars = list(base.cars[:n])
+    while len(cars) < n:
+        o, d = rng.sample(ids, 2)
+        cars.append(Car(f"car-{len(cars) + 1}", d, CarState(Position.AT_NODE, rng.uniform(14, 40), node=o), origin=o))
+    return dataclasses.replace(base, cars=tuple(cars))

@@ -137,10 +137,7 @@ def test_cost_breakdown_by_stakeholder_sums_to_total(example_problem: Problem) -
 
 
 def test_time_limit_returns_a_valid_plan_with_bound_and_gap(example_problem: Problem) -> None:
-    import sys
-
-    sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "bench"))
-    from scaling import with_cars
+    from solver_core.scenarios import with_cars
 
     p = dataclasses.replace(with_cars(example_problem, 20), horizon=20)
     s = checked(p, time_limit=3.0)
