@@ -19,7 +19,7 @@ import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 
-from solver_core.bounds import Bounds, prune_by_bounds
+from solver_core.bounds import Bounds, prune_by_bounds, station_constant
 from solver_core.deadline import DeadlineExceeded, solve_within
 from solver_core.plan import CarPath, assemble_schedule, path_from_flow
 from solver_core.problem import Problem
@@ -92,11 +92,8 @@ def _build(prep: Prepared, *, quadratic: bool, relax: bool) -> _Model:
         rows, slope, offset = _deviation_secants(cap, w.preferred_utilisation)
         sel = sp.csr_matrix((np.ones(rows.size), (np.arange(rows.size), rows)), shape=(rows.size, upairs.size))
         cons.append(sel @ t >= sp.diags(slope) @ U[rows] @ x + offset)
-    used = set(upairs.tolist())
-    for s in disc.station_nodes:
-        for k in range(H):
-            if s * H + k not in used:
-                constant += w.station_deviation * w.preferred_utilisation * float(disc.chargers[s])
+    # (station, step) pairs no car can charge at keep U = 0: their deviation C*rho*S is a constant.
+    constant += station_constant(disc) - w.station_deviation * w.preferred_utilisation * float(cap.sum())
     # Congestion: v(e, k') for every step a drive arc covers inside the horizon.
     drive = np.flatnonzero((kind == ArcKind.DRIVE) & (steps > 0))
     rep = steps[drive]
