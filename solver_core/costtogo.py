@@ -25,44 +25,47 @@ def cost_to_go(disc: Discretisation, vehicle: Vehicle, dest: int, arrival_level:
     return values
 
 
+def _arcs(disc: Discretisation, vehicle: Vehicle, t: VehicleTables) -> tuple[np.ndarray, ...]:
+    """Every drive and charge arc of the (node, level) graph of a vehicle type, destination-free:
+    (tail state, head state, cost, node the arc leaves, level it leaves at); cached on `disc`."""
+    arcs = disc.cost_to_go_arcs.get(vehicle)
+    if arcs is not None:
+        return arcs
+    l1 = t.lmax + 1
+    levels = np.arange(l1)
+    # drives: edge e from level l to l - c_e, both at or above the reserve
+    cons = t.consumption.astype(np.int64)
+    ok = (levels[None, :] - cons[:, None] >= t.lmin) & (levels[None, :] >= t.lmin)
+    e, ls = np.nonzero(ok)
+    d_from = disc.edge_tail[e]
+    d_tail = d_from * l1 + ls
+    d_head = disc.edge_head[e] * l1 + ls - cons[e]
+    d_cost = disc.drive_unit * disc.edge_steps[e].astype(float)
+    # charges: d levels at node n from level l (d <= gain), at mean daily price
+    dmax = int(t.gain.max(initial=0))
+    n_idx, l_idx, d_idx = np.nonzero(t.gain[:, :, None] >= np.arange(1, dmax + 1)[None, None, :])
+    keep = l_idx >= t.lmin
+    n_idx, l_idx, d = n_idx[keep], l_idx[keep], d_idx[keep] + 1
+    kwh = d * disc.q
+    c_cost = disc.charge_time_cost + disc.mean_price[n_idx] * kwh + disc.degradation_cost(vehicle, kwh)
+    arcs = (np.concatenate([d_tail, n_idx * l1 + l_idx]), np.concatenate([d_head, n_idx * l1 + l_idx + d]),
+            np.concatenate([d_cost, c_cost]), np.concatenate([d_from, n_idx]), np.concatenate([ls, l_idx]))
+    disc.cost_to_go_arcs[vehicle] = arcs
+    return arcs
+
+
 def _solve(disc: Discretisation, vehicle: Vehicle, t: VehicleTables, dest: int, arrival_level: int) -> np.ndarray:
     n_nodes = len(disc.network.nodes)
     l1 = t.lmax + 1
     n_states = n_nodes * l1
     target = n_states
-    levels = np.arange(l1)
-    tails: list[np.ndarray] = []
-    heads: list[np.ndarray] = []
-    costs: list[np.ndarray] = []
-    drive_unit = disc.drive_unit
-    for e in range(len(disc.network.edges)):
-        i, j, c = disc.edge_tail[e], disc.edge_head[e], t.consumption[e]
-        ls = levels[(levels - c >= t.lmin) & (levels >= t.lmin)]
-        if i == dest:  # a car at its destination leaves only to fetch energy it lacks
-            ls = ls[ls < arrival_level]
-        tails.append(i * l1 + ls)
-        heads.append(j * l1 + ls - c)
-        costs.append(np.full(ls.size, drive_unit * disc.edge_steps[e]))
-    for n in range(n_nodes):
-        g = t.gain[n]
-        for d in range(1, int(g.max(initial=0)) + 1):
-            ls = levels[(g >= d) & (levels >= t.lmin)]
-            if n == dest:
-                ls = ls[ls < arrival_level]
-            if ls.size == 0:
-                continue
-            kwh = d * disc.q
-            step = disc.charge_time_cost + disc.mean_price[n] * kwh + float(disc.degradation_cost(vehicle, kwh))
-            tails.append(n * l1 + ls)
-            heads.append(n * l1 + ls + d)
-            costs.append(np.full(ls.size, step))
+    a_tail, a_head, a_cost, a_node, a_level = _arcs(disc, vehicle, t)
+    # a car at its destination leaves (or charges) only to fetch energy it lacks
+    keep = (a_node != dest) | (a_level < arrival_level)
     arrive = dest * l1 + np.arange(arrival_level, l1)
-    tails.append(arrive)
-    heads.append(np.full(arrive.size, target))
-    costs.append(np.full(arrive.size, 1e-12))  # zero-cost arcs vanish in sparse graphs
-    tail = np.concatenate(tails)
-    head = np.concatenate(heads)
-    cost = np.concatenate(costs)
+    tail = np.concatenate([a_tail[keep], arrive])
+    head = np.concatenate([a_head[keep], np.full(arrive.size, target)])
+    cost = np.concatenate([a_cost[keep], np.full(arrive.size, 1e-12)])  # zero-cost arcs vanish in sparse graphs
     # Reverse graph: distances from the target to every state are costs-to-go.
     graph = coo_matrix((cost, (head, tail)), shape=(n_states + 1, n_states + 1)).tocsr()
     dist = dijkstra(graph, directed=True, indices=target)

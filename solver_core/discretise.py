@@ -115,6 +115,8 @@ class Discretisation:
         self._tables: dict[Vehicle, VehicleTables] = {}
         #: cost-to-go tables by (vehicle, destination, arrival level), filled by costtogo.cost_to_go
         self.cost_to_go_cache: dict[tuple[Vehicle, int, int], np.ndarray] = {}
+        #: destination-free arcs of the cost-to-go graph by vehicle, filled by costtogo._arcs
+        self.cost_to_go_arcs: dict[Vehicle, tuple[np.ndarray, ...]] = {}
         self.cars = [self._setup(i, car) for i, car in enumerate(problem.cars)]
 
     def tables(self, vehicle: Vehicle) -> VehicleTables:
