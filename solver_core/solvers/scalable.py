@@ -33,6 +33,8 @@ from solver_core.solvers.selfish import selfish_plan
 
 #: Share of the time left after the selfish start that goes to the local search (the rest: prices).
 SEARCH_SHARE = 0.6
+#: Part of the search share spent before the price iterations (the rest after them).
+FIRST_SEARCH_SHARE = 0.5
 #: Cars re-planned together by the local search (smaller: better plans, more passes).
 SEARCH_BATCH = 8
 #: Capacity-aware primal simulations run every this many price iterations (the search does better).
@@ -157,6 +159,7 @@ def _dual_loop(eng: Engine, best: _Best, t0: float, deadline: float, target_gap:
     """Subgradient iterations: each one a backward pass, the dual value (a bound), two capacity-aware
     primal simulations, and a Polyak step; until `target_gap`, `deadline` or `max_iterations`."""
     theta, stall = 1.0, 0
+    t_loop, done = time.perf_counter(), 0
     while True:
         eng.backward()
         sub, vs, us, wst = eng.sub_values()
@@ -168,9 +171,10 @@ def _dual_loop(eng: Engine, best: _Best, t0: float, deadline: float, target_gap:
             for true_wait in (False, True):  # two cheap primal variants per price vector, keep the best
                 _offer(best, eng.simulate(capacity=True, record=True, true_wait=true_wait))
         best.iterations += 1
+        done += 1
         now = time.perf_counter()
         best.history.append((now - t0, best.lower, best.upper))
-        per_iter = (now - t0) / best.iterations
+        per_iter = (now - t_loop) / done  # this loop's iterations only: setup time is not an iteration
         if _gap(best) <= target_gap or now + per_iter > deadline or best.iterations >= max_iterations:
             return
         if init_prices:
@@ -206,14 +210,22 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
     if warm_start is not None:
         _apply_warm(eng, warm_start)
         notes.append(f"warm start: prices shifted by {warm_start.shift} steps")
-    dual_end = deadline - search_share * (deadline - time.perf_counter())
-    _dual_loop(eng, best, t0, dual_end, target_gap, max_iterations, init_prices=warm_start is None)
     accepted = 0
-    if _gap(best) > target_gap:
-        assert best.sim is not None
-        searched, accepted = improve(eng, best.sim, deadline, batch=SEARCH_BATCH,
-                                     good_enough=best.lower / (1.0 - target_gap) if target_gap < 1 else np.inf)
-        _offer(best, searched)
+
+    def search(until: float) -> None:
+        nonlocal accepted
+        if _gap(best) > target_gap and best.sim is not None:
+            searched, n_acc = improve(eng, best.sim, until, batch=SEARCH_BATCH,
+                                      good_enough=best.lower / (1.0 - target_gap) if target_gap < 1 else np.inf)
+            accepted += n_acc
+            _offer(best, searched)
+
+    # a first share of the search before the prices: a good plan makes a good Polyak target
+    remaining = deadline - time.perf_counter()
+    search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
+    dual_end = deadline - (1.0 - FIRST_SEARCH_SHARE) * search_share * remaining
+    _dual_loop(eng, best, t0, dual_end, target_gap, max_iterations, init_prices=warm_start is None)
+    search(deadline)
     gap = _gap(best)
     notes.append(f"plan {best.upper - selfish_cost:+.2f} vs the selfish plan (its start); local search "
                  f"accepted {accepted} group re-plans")
