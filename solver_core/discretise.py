@@ -117,6 +117,8 @@ class Discretisation:
         self.cost_to_go_cache: dict[tuple[Vehicle, int, int], np.ndarray] = {}
         #: destination-free arcs of the cost-to-go graph by vehicle, filled by costtogo._arcs
         self.cost_to_go_arcs: dict[Vehicle, tuple[np.ndarray, ...]] = {}
+        #: per-vehicle arrays of the Lagrangian engine by (vehicle, dtype), filled by lagrange.core
+        self.engine_arrays: dict[tuple[Vehicle, str], tuple[np.ndarray, list[np.ndarray], np.ndarray]] = {}
         self.cars = [self._setup(i, car) for i, car in enumerate(problem.cars)]
 
     def tables(self, vehicle: Vehicle) -> VehicleTables:

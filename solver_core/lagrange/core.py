@@ -174,31 +174,42 @@ class Engine:
 
     def _finish_block(self, blk: Block) -> None:
         disc, H, N = self.disc, self.H, self.N
-        G, L1, P, Lp = blk.G, blk.L1, blk.P, blk.Lp
+        G, L1, Lp = blk.G, blk.L1, blk.Lp
         vctg = np.empty((N, L1, G))
         for g, (dest, arr) in enumerate(blk.keys):
             vctg[:, :, g] = cost_to_go(disc, blk.vehicle, dest, arr)
         blk.vctg = vctg
         blk.V = np.full((H + 1, N, Lp, G), INF, dtype=self.dtype)
-        levels = np.arange(L1)
-        ps = self.perm
-        blk.base_rows = (self.head[ps] * Lp)[:, None] + P - blk.cons[ps][:, None] + levels[None, :]
-        S = self.st_ch.size
-        blk.gmask = [np.zeros((S, L1, 1), dtype=self.dtype)]
-        for d in range(1, blk.Dmax + 1):
-            m = np.where(blk.gain[self.st_ch] >= d, 0.0, INF).astype(self.dtype)
-            m[:, : blk.lmin] = INF
-            blk.gmask.append(m[:, :, None])
-        cc = np.full((S, H, blk.Dmax + 1), INF)
-        for d in range(1, blk.Dmax + 1):
-            for r, n in enumerate(self.st_ch):
-                cc[r, :, d] = disc.charge_cost(blk.vehicle, int(n), np.arange(H), d)
-        blk.cc = cc
+        key = (blk.vehicle, np.dtype(self.dtype).str)
+        cached = disc.engine_arrays.get(key)
+        if cached is None:  # destination-free: shared by every engine on this discretisation
+            cached = self._vehicle_arrays(blk)
+            disc.engine_arrays[key] = cached
+        blk.base_rows, blk.gmask, blk.cc = cached
         flat = []
         for g, (dest, arr) in enumerate(blk.keys):
             ls = np.arange(arr, L1)
             flat.append((dest * L1 + ls) * G + g)
         blk.dest_flat = np.concatenate(flat)
+
+    def _vehicle_arrays(self, blk: Block) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
+        """Drive-arc rows into the value tensor, charge-gain masks and charge costs of a vehicle."""
+        disc, H = self.disc, self.H
+        L1, P, Lp = blk.L1, blk.P, blk.Lp
+        levels = np.arange(L1)
+        ps = self.perm
+        base_rows = (self.head[ps] * Lp)[:, None] + P - blk.cons[ps][:, None] + levels[None, :]
+        S = self.st_ch.size
+        gmask = [np.zeros((S, L1, 1), dtype=self.dtype)]
+        for d in range(1, blk.Dmax + 1):
+            m = np.where(blk.gain[self.st_ch] >= d, 0.0, INF).astype(self.dtype)
+            m[:, : blk.lmin] = INF
+            gmask.append(m[:, :, None])
+        cc = np.full((S, H, blk.Dmax + 1), INF)
+        for d in range(1, blk.Dmax + 1):
+            for r, n in enumerate(self.st_ch):
+                cc[r, :, d] = disc.charge_cost(blk.vehicle, int(n), np.arange(H), d)
+        return base_rows, gmask, cc
 
     # ------------------------------------------------------------------ costs with multipliers
     def drive_costs(self, mu: np.ndarray | None) -> np.ndarray:
