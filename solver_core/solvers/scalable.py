@@ -39,8 +39,9 @@ FIRST_SEARCH_SHARE = 0.5
 SEARCH_BATCH = 8
 #: Capacity-aware primal simulations run every this many price iterations (the search does better).
 PRIMAL_EVERY = 4
-#: Seconds per car reserved for assembling the schedule after the search.
-FINISH_S_PER_CAR = 5e-4
+#: Seconds per car reserved for assembling the schedule after the search (measured about 0.9 ms per car
+#: on the Irish network: timelines, routes, slots and the cost recount of `assemble_schedule`).
+FINISH_S_PER_CAR = 1.2e-3
 
 
 @dataclass
