@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--networks", nargs="+", default=["irish"], choices=sorted(SCENARIOS))
     ap.add_argument("--cars", nargs="+", type=int, default=[10, 100, 500, 1000, 2000])
-    ap.add_argument("--solvers", nargs="+", default=["scalable", "selfish", "exact"])
+    ap.add_argument("--solvers", nargs="+", default=["scalable", "selfish", "selfish-cheapest", "exact"])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--time-limit", type=float, default=15.0, help="scalable/selfish budget per solve (s)")
@@ -169,16 +169,22 @@ def _fmt(v: Any, spec: str) -> str:
 
 
 def _print_table(rows: list[dict[str, Any]]) -> None:
-    head = (f"{'network':<14}{'cars':>6} {'solver':<9}{'time s':>8}{'gap':>8}{'cost':>11}{'waiting':>9}"
-            f"{'congest':>9}{'wait st':>8}{'maxQ':>5}{'meanQ':>7}{'unsrv':>6}{'MB':>7}{'viol':>5}  vs selfish")
+    head = (f"{'network':<14}{'cars':>6} {'solver':<17}{'time s':>8}{'gap':>8}{'cost':>11}{'waiting':>9}"
+            f"{'congest':>9}{'wait st':>8}{'maxQ':>5}{'meanQ':>7}{'unsrv':>6}{'MB':>7}{'viol':>5}"
+            "  vs selfish (fastest) / (cheapest)")
     print(head)
     print("-" * len(head))
-    selfish = {(r["network"], r["cars"]): r.get("objective") for r in rows if r["solver"] == "selfish"}
+
+    def base_of(solver: str) -> dict[tuple[str, int], float | None]:
+        return {(r["network"], r["cars"]): r.get("objective") for r in rows if r["solver"] == solver}
+
+    bases = (base_of("selfish"), base_of("selfish-cheapest"))
     for r in rows:
-        base = selfish.get((r["network"], r["cars"]))
         obj = r.get("objective")
-        vs = "-" if not (base and obj) else f"{(obj - base) / base:+.1%}"
-        print(f"{r['network']:<14}{r['cars']:>6} {r['solver']:<9}{_fmt(r.get('wall'), '.2f'):>8}"
+        vs = " / ".join("-" if not (b.get((r["network"], r["cars"])) and obj)
+                        else f"{(obj - b[(r['network'], r['cars'])]) / b[(r['network'], r['cars'])]:+.2%}"
+                        for b in bases)
+        print(f"{r['network']:<14}{r['cars']:>6} {r['solver']:<17}{_fmt(r.get('wall'), '.2f'):>8}"
               f"{_fmt(r.get('gap'), '.2%'):>8}{_fmt(obj, '.1f'):>11}{_fmt(r.get('waiting'), '.1f'):>9}"
               f"{_fmt(r.get('congestion'), '.1f'):>9}{_fmt(r.get('waiting_steps'), 'd'):>8}"
               f"{_fmt(r.get('max_queue'), 'd'):>5}{_fmt(r.get('mean_queue'), '.3f'):>7}"
@@ -193,7 +199,7 @@ def _plot(rows: list[dict[str, Any]], path: Path) -> None:
     nets = sorted({r["network"] for r in rows})
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for net in nets:
-        for solver, style in (("scalable", "-o"), ("selfish", "--s"), ("exact", ":^")):
+        for solver, style in (("scalable", "-o"), ("selfish", "--s"), ("selfish-cheapest", "-.x"), ("exact", ":^")):
             rs = sorted((r for r in rows if r["network"] == net and r["solver"] == solver and r.get("objective")),
                         key=lambda r: r["cars"])
             if not rs:

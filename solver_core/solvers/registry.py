@@ -18,7 +18,9 @@ SOLVERS: dict[str, tuple[str, str, str]] = {
     "mld": ("solver_core.solvers.mld", "solve_mld", "the paper's big-M mixed-logical-dynamical model"),
     "brute": ("solver_core.solvers.brute", "solve_brute", "enumerates every plan (tiny cases only)"),
     "scalable": ("solver_core.solvers.scalable", "solve_scalable", "Lagrangian decomposition, certified gap"),
-    "selfish": ("solver_core.solvers.selfish", "solve_selfish", "each car alone, first come first served"),
+    "selfish": ("solver_core.solvers.selfish", "solve_selfish", "each car alone fastest, first come first served"),
+    "selfish-cheapest": ("solver_core.solvers.selfish", "solve_selfish_cheapest",
+                         "each car alone cheapest (its own cost share), first come first served"),
     "auto": ("solver_core.solvers.select", "solve_auto", "exact when small, scalable beyond (solvers/select.py)"),
 }
 

@@ -1,9 +1,13 @@
-"""Selfish baseline: every car plans alone, then stations serve first come, first served.
+"""Selfish baselines: every car plans alone, then stations serve first come, first served.
 
-1. Each car's own cheapest plan on the free network, ignoring all other cars: its separable costs
-   (value of time driving and charging, electricity, degradation, cost-to-go at the horizon) plus
-   one car's share of congestion (w_cong per driving step) and the first waiting increment; no
-   station price (it does not know who else will be there).
+1. Each car's own plan on the free network, ignoring all other cars, in one of two senses:
+   - `fastest` (the baseline of issue 3, `solve_selfish`): the least time to the destination, every
+     driving, charging or waiting step one step of time, a trip the horizon cannot finish by its
+     least remaining time; electricity and battery wear only break ties;
+   - `cheapest` (`solve_selfish_cheapest`, a stronger baseline): its own share of the aggregate
+     objective (value of time driving and charging, electricity, degradation, cost-to-go at the
+     horizon, one car's share of congestion w_cong per driving step and the first waiting
+     increment); no station price (it does not know who else will be there).
 2. The plans are then played out together: each car performs its planned moves in order (drive an
    edge, charge d levels, wait); a car that wants to charge when every plug is busy queues (waits,
    which costs) and is served first come, first served (a car already charging keeps its plug, then
@@ -25,14 +29,44 @@ from solver_core.plan import assemble_schedule
 from solver_core.problem import Problem
 from solver_core.schedule import Schedule, Status, TerminationCondition
 from solver_core.solvers.common import split_cars
+from solver_core.vehicle import Vehicle
+
+#: Dollars of electricity and wear that weigh as much as one hour in the `fastest` plans (tie-breaks).
+TIE_PER_HOUR = 1e-4
 
 
-def _own_plans(eng: Engine) -> list[list[tuple[int, int]]]:
-    """Each car's planned moves [(kind, arg)] from its lone best response."""
-    eng.mu[:] = eng.w_cong
+class TimeOnlyDiscretisation(Discretisation):
+    """The same levels, steps and cars, priced in hours of time: a driving or charging step costs Ts,
+    electricity and wear TIE_PER_HOUR of their dollars (so they only break ties), no congestion."""
+
+    def __init__(self, problem: Problem) -> None:
+        super().__init__(problem)
+        self.price = self.price * TIE_PER_HOUR
+        self.mean_price = self.mean_price * TIE_PER_HOUR
+
+    @property
+    def drive_step_cost(self) -> float:
+        return self.ts_h
+
+    @property
+    def drive_unit(self) -> float:
+        return self.ts_h
+
+    @property
+    def charge_time_cost(self) -> float:
+        return self.ts_h
+
+    def degradation_cost(self, vehicle: Vehicle, kwh: np.ndarray | float) -> np.ndarray:
+        return TIE_PER_HOUR * super().degradation_cost(vehicle, kwh)
+
+
+def _own_plans(eng: Engine, *, congestion: float, waiting: float) -> list[list[tuple[int, int]]]:
+    """Each car's planned moves [(kind, arg)] from its lone best response, a driving step priced
+    `congestion` on top of its own cost and a waiting step `waiting`."""
+    eng.mu[:] = congestion
     eng.lam[:] = 0.0
     for p in eng.pi:
-        p[:] = eng.w_wait
+        p[:] = waiting
     eng.backward()
     sim = eng.simulate(capacity=False, record=True)
     moves: list[list[tuple[int, int, int]]] = [[] for _ in range(eng.n_cars)]
@@ -119,26 +153,42 @@ def _fcfs(eng: Engine, plans: list[list[tuple[int, int]]]) -> SimResult:
                      W=np.zeros(n, dtype=np.int64), cost=float("nan"), decisions=decisions)
 
 
-def selfish_plan(disc: Discretisation, setups: list[CarSetup]) -> tuple[Engine, SimResult]:
+def selfish_plan(disc: Discretisation, setups: list[CarSetup], *, fastest: bool = False) -> tuple[Engine, SimResult]:
     """The engine (float64 values: exact ties, so the baseline is reproducible) and the realised
-    decisions of the selfish baseline (only `decisions` of the result is filled)."""
+    decisions of the selfish baseline (only `decisions` of the result is filled): each car's lone
+    fastest plan (`fastest`) or its lone cheapest one."""
     eng = Engine(disc, setups, dtype=np.float64)
-    return eng, _fcfs(eng, _own_plans(eng))
+    if not fastest:
+        return eng, _fcfs(eng, _own_plans(eng, congestion=eng.w_cong, waiting=eng.w_wait))
+    timed = TimeOnlyDiscretisation(disc.problem)
+    lone = Engine(timed, [timed.cars[s.index] for s in setups], dtype=np.float64)
+    return eng, _fcfs(eng, _own_plans(lone, congestion=0.0, waiting=timed.ts_h))
 
 
 def solve_selfish(problem: Problem, *, time_limit: float = 60.0) -> Schedule:
-    """Each car's lone cheapest plan, played out with first-come-first-served station queues."""
+    """Each car's lone fastest plan, played out with first-come-first-served station queues."""
+    return _solve(problem, fastest=True)
+
+
+def solve_selfish_cheapest(problem: Problem, *, time_limit: float = 60.0) -> Schedule:
+    """Each car's lone cheapest plan (its own share of the objective), first come first served."""
+    return _solve(problem, fastest=False)
+
+
+def _solve(problem: Problem, *, fastest: bool) -> Schedule:
     t0 = time.perf_counter()
     disc = Discretisation(problem)
     setups, unserved = split_cars(disc)
-    notes = ["selfish: each car's lone cheapest plan, first-come-first-served queues at stations"]
+    sense = "fastest" if fastest else "cheapest"
+    name = "selfish" if fastest else "selfish-cheapest"
+    notes = [f"{name}: each car's lone {sense} plan, first-come-first-served queues at stations"]
     status = Status(TerminationCondition.FEASIBLE, "baseline: feasible, no optimality claim for the fleet")
     if not setups:
-        return assemble_schedule(disc, [], unserved, solver="selfish", status=status, objective=None, bound=None,
+        return assemble_schedule(disc, [], unserved, solver=name, status=status, objective=None, bound=None,
                                  wall_seconds=time.perf_counter() - t0, notes=notes)
-    eng, sim = selfish_plan(disc, setups)
+    eng, sim = selfish_plan(disc, setups, fastest=fastest)
     paths = car_paths(eng, sim)
-    sched = assemble_schedule(disc, paths, unserved, solver="selfish", status=status, objective=None, bound=None,
+    sched = assemble_schedule(disc, paths, unserved, solver=name, status=status, objective=None, bound=None,
                               wall_seconds=time.perf_counter() - t0, notes=notes)
     queued = sum(1 for p in sched.cars for s in p.timeline if s.mode.value == "waiting")
     sched.notes.append(f"{queued} car-steps waiting in the realised plan")
