@@ -76,6 +76,36 @@ def test_warm_start_is_valid(data_dir) -> None:  # type: ignore[no-untyped-def]
     _valid(p1, s1)
 
 
+def test_warm_plan_replays_the_previous_plan(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """Advanced one step along its own plan with no new car, every served car keeps its remaining
+    moves (the next tick starts where the last one ended, not from selfish); moves that no longer
+    fit the car's state are refused."""
+    from solver_core.discretise import Discretisation
+    from solver_core.lagrange.core import K_DRIVE
+    from solver_core.rhc import advance
+    from solver_core.solvers.common import split_cars
+    from solver_core.solvers.selfish import replayable, start_plans
+
+    p0 = irish(120, seed=4)
+    s0, ws = solve_scalable_state(p0, time_limit=6)
+    p1 = advance(p0, s0, 1)
+    disc = Discretisation(p1)
+    setups, _ = split_cars(disc)
+    w1 = ws.shifted(1)
+    keep = {c: m for c, s in enumerate(setups) if (m := w1.remaining_moves(s.car.id)) is not None}
+    assert len(keep) == len(setups)
+    eng, _, replay, kept = start_plans(disc, setups, keep)
+    assert replay is not None and kept == len(setups)
+    s1 = solve_scalable(p1, time_limit=6, warm_start=w1)
+    _valid(p1, s1)
+    assert any(f"warm start: {len(setups)} of {len(setups)} cars keep" in n for n in s1.notes)
+    # a car whose first remaining drive does not leave its node (telemetry moved it) is refused
+    c, moves = next((c, m) for c, m in keep.items() if m and m[0][0] == K_DRIVE)
+    wrong = next(e for e in range(eng.E) if int(eng.tail[e]) != int(eng.start_node[c]))
+    assert not replayable(eng, c, [(K_DRIVE, wrong), *moves[1:]])
+    assert replayable(eng, c, moves)
+
+
 def test_selection_and_auto(example_problem, data_dir) -> None:  # type: ignore[no-untyped-def]
     assert choose_solver(example_problem, 30)[0] == "exact"
     big = irish(300, seed=1)

@@ -1,7 +1,8 @@
 """Scalable solver: Lagrangian decomposition over cars with a certified gap (docs/model.md semantics).
 
-0. Start from the selfish baseline's realised plan (solver_core.solvers.selfish), so the result is
-   never worse than selfish.
+0. Start from the better of the selfish (cheapest sense) realised plan (solver_core.solvers.selfish)
+   and, on a warm start, the previous tick's plan replayed where still valid; so the result is never
+   worse than that selfish plan.
 1. Relax the coupling (station capacity and deviation, congestion, waiting) with copy variables and
    multipliers (see `solver_core.lagrange.core`). Each car's best response is a shortest path in its
    time-node-energy graph; cars sharing (vehicle, destination, arrival level) share one float32
@@ -11,7 +12,7 @@
 3. Primal: capacity-aware forward simulations under the prices now and then, then a local search
    (`solver_core.lagrange.improve`) that re-plans small batches of cars against the others' real
    marginal costs and keeps only improvements. Every plan respects capacity; the best is kept.
-4. Warm start: prices of the previous tick, shifted by the steps the state advanced.
+4. Warm start: prices and plans of the previous tick, shifted by the steps the state advanced.
 """
 
 from __future__ import annotations
@@ -23,13 +24,13 @@ import numpy as np
 
 from solver_core.discretise import Discretisation
 from solver_core.lagrange.assemble import car_paths
-from solver_core.lagrange.core import VALUE_RTOL, Engine, SimResult
+from solver_core.lagrange.core import K_CHARGE, K_DRIVE, K_WAIT, VALUE_RTOL, Engine, SimResult
 from solver_core.lagrange.improve import evaluate, improve, plan_rows
 from solver_core.plan import assemble_schedule
 from solver_core.problem import Problem
 from solver_core.schedule import Schedule, Status, TerminationCondition
 from solver_core.solvers.common import split_cars
-from solver_core.solvers.selfish import selfish_plan
+from solver_core.solvers.selfish import start_plans
 
 #: Share of the time left after the selfish start that goes to the local search (the rest: prices).
 SEARCH_SHARE = 0.6
@@ -49,8 +50,10 @@ class WarmStart:
     """Prices from a previous solve, keyed so they survive a changed car set.
 
     `mu[(tail, head)]` and `lam[station]` are arrays over the previous problem's steps; `pi` maps
-    (vehicle, destination id, arrival level) to the waiting price. `shift` steps are dropped from the
-    front when applied (the state advanced that many steps).
+    (vehicle, destination id, arrival level) to the waiting price; `moves[car id]` is the car's plan
+    as [(step, kind, arg)] (kinds of `lagrange.core`). `shift` steps are dropped from the front when
+    applied (the state advanced that many steps along the plan); a car whose remaining moves are no
+    longer valid from its observed state (telemetry moved it) starts from its selfish plan instead.
     """
 
     mu: dict[tuple[str, str], np.ndarray] = field(default_factory=dict)
@@ -58,9 +61,15 @@ class WarmStart:
     pi: dict[tuple[object, str, int], float] = field(default_factory=dict)
     shift: int = 0
     upper: float | None = None
+    moves: dict[str, list[tuple[int, int, int]]] = field(default_factory=dict)
 
     def shifted(self, steps: int) -> WarmStart:
-        return WarmStart(self.mu, self.lam, self.pi, self.shift + steps, None)
+        return WarmStart(self.mu, self.lam, self.pi, self.shift + steps, None, self.moves)
+
+    def remaining_moves(self, car_id: str) -> list[tuple[int, int]] | None:
+        """The car's moves [(kind, arg)] from the current step on, or None if it had no plan."""
+        m = self.moves.get(car_id)
+        return None if m is None else [(kind, arg) for k, kind, arg in m if k >= self.shift]
 
 
 def _shift(arr: np.ndarray, shift: int, H: int, fill: float) -> np.ndarray:
@@ -91,7 +100,7 @@ def _apply_warm(eng: Engine, ws: WarmStart) -> None:
                 eng.pi[b][g] = p
 
 
-def _export_warm(eng: Engine, upper: float) -> WarmStart:
+def _export_warm(eng: Engine, upper: float, sim: SimResult) -> WarmStart:
     net = eng.disc.network
     mu = {(e.tail, e.head): eng.mu[i].copy() for i, e in enumerate(net.edges)}
     lam = {net.nodes[n].id: eng.lam[r].copy() for r, n in enumerate(eng.st_all)}
@@ -99,7 +108,13 @@ def _export_warm(eng: Engine, upper: float) -> WarmStart:
     for b, blk in enumerate(eng.blocks):
         for g, (dest, arr_level) in enumerate(blk.keys):
             pi[(blk.vehicle, net.nodes[dest].id, arr_level)] = float(eng.pi[b][g])
-    return WarmStart(mu, lam, pi, 0, upper)
+    rows = plan_rows(sim)
+    rows = rows[np.isin(rows[:, 2], (K_DRIVE, K_CHARGE, K_WAIT))]
+    rows = rows[np.lexsort((rows[:, 1], rows[:, 0]))]
+    cuts = np.searchsorted(rows[:, 0], np.arange(eng.n_cars + 1))
+    moves = {s.car.id: [(int(k), int(kd), int(a)) for k, kd, a in rows[cuts[c]: cuts[c + 1], 1:4]]
+             for c, s in enumerate(eng.setups)}
+    return WarmStart(mu, lam, pi, 0, upper, moves)
 
 
 @dataclass
@@ -206,8 +221,19 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
     eng = Engine(disc, setups)
     notes.append(f"{sum(b.G for b in eng.blocks)} (vehicle, destination) groups in {len(eng.blocks)} vehicle types")
     best = _Best()
-    _offer(best, evaluate(eng, plan_rows(selfish_plan(disc, setups)[1]), np.arange(eng.n_cars)))
+    keep = {}
+    if warm_start is not None:
+        for c, s in enumerate(setups):
+            m = warm_start.remaining_moves(s.car.id)
+            if m is not None:
+                keep[c] = m
+    _, selfish, warm_plan, kept = start_plans(disc, setups, keep)
+    _offer(best, evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars)))
     selfish_cost = best.upper
+    if warm_plan is not None:
+        _offer(best, evaluate(eng, plan_rows(warm_plan), np.arange(eng.n_cars)))
+        notes.append(f"warm start: {kept} of {len(setups)} cars keep their previous plan "
+                     f"({best.upper - selfish_cost:+.2f} vs all selfish)")
     if warm_start is not None:
         _apply_warm(eng, warm_start)
         notes.append(f"warm start: prices shifted by {warm_start.shift} steps")
@@ -228,7 +254,7 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
     _dual_loop(eng, best, t0, dual_end, target_gap, max_iterations, init_prices=warm_start is None)
     search(deadline)
     gap = _gap(best)
-    notes.append(f"plan {best.upper - selfish_cost:+.2f} vs the selfish plan (its start); local search "
+    notes.append(f"plan {best.upper - selfish_cost:+.2f} vs the selfish plan (cheapest sense); local search "
                  f"accepted {accepted} group re-plans")
     assert best.sim is not None
     paths = car_paths(eng, best.sim)
@@ -242,7 +268,7 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
     if sched.objective is not None and abs(sched.objective - best.upper) > 1e-6 * max(1.0, abs(best.upper)):
         raise AssertionError(f"scalable: simulated cost {best.upper} != assembled cost {sched.objective}")
     sched.wall_seconds = time.perf_counter() - t0
-    return sched, _export_warm(eng, best.upper)
+    return sched, _export_warm(eng, best.upper, best.sim)
 
 
 def solve_scalable(problem: Problem, *, time_limit: float = 60.0, warm_start: WarmStart | None = None,

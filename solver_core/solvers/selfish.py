@@ -60,7 +60,7 @@ class TimeOnlyDiscretisation(Discretisation):
         return TIE_PER_HOUR * super().degradation_cost(vehicle, kwh)
 
 
-def _own_plans(eng: Engine, *, congestion: float, waiting: float) -> list[list[tuple[int, int]]]:
+def lone_moves(eng: Engine, *, congestion: float, waiting: float) -> list[list[tuple[int, int]]]:
     """Each car's planned moves [(kind, arg)] from its lone best response, a driving step priced
     `congestion` on top of its own cost and a waiting step `waiting`."""
     eng.mu[:] = congestion
@@ -76,8 +76,9 @@ def _own_plans(eng: Engine, *, congestion: float, waiting: float) -> list[list[t
     return [[(kd, a) for _, kd, a in sorted(m)] for m in moves]
 
 
-def _fcfs(eng: Engine, plans: list[list[tuple[int, int]]]) -> SimResult:
-    """Play the plans out with first-come-first-served queues at stations."""
+def play_fcfs(eng: Engine, plans: list[list[tuple[int, int]]]) -> SimResult:
+    """Play each car's moves [(kind, arg)] out with first-come-first-served queues at stations (the
+    moves must be valid from the car's start: see `replayable`)."""
     H = eng.H
     n = eng.n_cars
     node = eng.start_node.tolist()
@@ -100,11 +101,12 @@ def _fcfs(eng: Engine, plans: list[list[tuple[int, int]]]) -> SimResult:
                 dec.append((c, k, K_ARRIVE, 0, node[c], level[c]))
                 done[c] = True
                 continue
-            if k == H or pos[c] >= len(plans[c]):
+            if k == H:
                 dec.append((c, k, K_END, 0, node[c], level[c]))
                 done[c] = True
                 continue
-            kind, arg = plans[c][pos[c]]
+            # moves run out before the horizon only for a previous tick's plan: wait where it is
+            kind, arg = plans[c][pos[c]] if pos[c] < len(plans[c]) else (K_WAIT, 0)
             if kind == K_CHARGE:
                 if queued_since[c] is None:
                     queued_since[c] = k
@@ -118,7 +120,7 @@ def _fcfs(eng: Engine, plans: list[list[tuple[int, int]]]) -> SimResult:
                 dec.append((c, k, K_END, 0, node[c], level[c]))
                 done[c] = True
                 continue
-            pos[c] += 1
+            pos[c] = min(pos[c] + 1, len(plans[c]))
             charging_prev[c] = -1
             if kind == K_WAIT:
                 dec.append((c, k, K_WAIT, 0, node[c], level[c]))
@@ -153,16 +155,60 @@ def _fcfs(eng: Engine, plans: list[list[tuple[int, int]]]) -> SimResult:
                      W=np.zeros(n, dtype=np.int64), cost=float("nan"), decisions=decisions)
 
 
+def replayable(eng: Engine, c: int, moves: list[tuple[int, int]]) -> bool:
+    """Whether car `c` can perform `moves` from its start whatever the delays: every drive leaves the
+    car's node and keeps the level at or above the reserve, every charge is at a chargeable station
+    within the gain table, and every state on the way can still reach the destination (a queue may
+    stop the plan there at the horizon)."""
+    blk = eng.blocks[eng.block_of[c]]
+    g = eng.group_of[c]
+    node, level = int(eng.start_node[c]), int(eng.start_level[c])
+    for kind, arg in moves:
+        if kind == K_DRIVE:
+            if not 0 <= arg < eng.E or int(eng.tail[arg]) != node or level - int(blk.cons[arg]) < blk.lmin:
+                return False
+            node, level = int(eng.head[arg]), level - int(blk.cons[arg])
+        elif kind == K_CHARGE:
+            if eng.ch_row[node] < 0 or not 1 <= arg <= int(blk.gain[node, level]):
+                return False
+            level += arg
+        elif kind in (K_ARRIVE, K_END):
+            break
+        elif kind != K_WAIT:
+            return False
+        if not np.isfinite(blk.vctg[node, level, g]):
+            return False
+    return True
+
+
 def selfish_plan(disc: Discretisation, setups: list[CarSetup], *, fastest: bool = False) -> tuple[Engine, SimResult]:
     """The engine (float64 values: exact ties, so the baseline is reproducible) and the realised
     decisions of the selfish baseline (only `decisions` of the result is filled): each car's lone
     fastest plan (`fastest`) or its lone cheapest one."""
     eng = Engine(disc, setups, dtype=np.float64)
     if not fastest:
-        return eng, _fcfs(eng, _own_plans(eng, congestion=eng.w_cong, waiting=eng.w_wait))
+        return eng, play_fcfs(eng, lone_moves(eng, congestion=eng.w_cong, waiting=eng.w_wait))
     timed = TimeOnlyDiscretisation(disc.problem)
     lone = Engine(timed, [timed.cars[s.index] for s in setups], dtype=np.float64)
-    return eng, _fcfs(eng, _own_plans(lone, congestion=0.0, waiting=timed.ts_h))
+    return eng, play_fcfs(eng, lone_moves(lone, congestion=0.0, waiting=timed.ts_h))
+
+
+def start_plans(disc: Discretisation, setups: list[CarSetup],
+                keep: dict[int, list[tuple[int, int]]]) -> tuple[Engine, SimResult, SimResult | None, int]:
+    """The cheapest selfish plan, and (when `keep` is not empty) the same except that each car c of
+    `keep` follows `keep[c]` (its previous tick's remaining moves) where those are still
+    `replayable`, with the number of cars that did."""
+    eng = Engine(disc, setups, dtype=np.float64)
+    moves = lone_moves(eng, congestion=eng.w_cong, waiting=eng.w_wait)
+    selfish = play_fcfs(eng, moves)
+    if not keep:
+        return eng, selfish, None, 0
+    kept = 0
+    for c, m in keep.items():
+        if replayable(eng, c, m):
+            moves[c] = m
+            kept += 1
+    return eng, selfish, play_fcfs(eng, moves), kept
 
 
 def solve_selfish(problem: Problem, *, time_limit: float = 60.0) -> Schedule:
