@@ -72,7 +72,7 @@ class RhcLoop:
         self.store = store
         self.metrics = metrics
         self.lock = LoopLock(settings.database_url, settings.lock_file)
-        self.worker = SolverWorker("loop")
+        self.worker = SolverWorker("loop", warm_ticks=True)
         self.leader = False
         self._task: asyncio.Task[None] | None = None
         self._tick_lock = asyncio.Lock()

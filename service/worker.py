@@ -39,12 +39,15 @@ def _die_with_parent() -> None:
         pass
 
 
-def _worker_main(conn: Any) -> None:
+def _worker_main(conn: Any, warm_ticks: bool = False) -> None:
     os.setpgrp()  # own process group: a kill takes the solver's own forked children too
     _die_with_parent()
     import traceback
 
     from solver_core.solvers.registry import solve
+    from solver_core.solvers.ticks import TickSolver
+
+    ticks = TickSolver()  # `auto` solves of the loop remember the last tick (prices and plans)
 
     conn.send(("ready", None))  # imports done: the parent starts deadlines only from here
     while True:
@@ -56,7 +59,10 @@ def _worker_main(conn: Any) -> None:
             return
         problem, solver, time_limit = msg
         try:
-            conn.send(("ok", solve(problem, solver, time_limit=time_limit)))
+            if warm_ticks and solver == "auto":
+                conn.send(("ok", ticks(problem, time_limit)))
+            else:
+                conn.send(("ok", solve(problem, solver, time_limit=time_limit)))
         except BaseException as exc:  # report, keep serving
             with contextlib.suppress(Exception):
                 conn.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}"))
@@ -65,8 +71,11 @@ def _worker_main(conn: Any) -> None:
 class SolverWorker:
     """A spawn-context worker process; `solve` blocks the calling thread (never the event loop)."""
 
-    def __init__(self, name: str = "solver") -> None:
+    def __init__(self, name: str = "solver", *, warm_ticks: bool = False) -> None:
+        """`warm_ticks`: successive `auto` solves are ticks of one loop, each warm-started from the
+        last (a re-spawned worker starts cold)."""
         self.name = name
+        self.warm_ticks = warm_ticks
         self._proc: Any = None
         self._conn: Any = None
         self._lock = threading.Lock()
@@ -99,7 +108,8 @@ class SolverWorker:
             return
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe(duplex=True)
-        proc = ctx.Process(target=_worker_main, args=(child,), name=f"evsched-{self.name}", daemon=False)
+        proc = ctx.Process(target=_worker_main, args=(child, self.warm_ticks), name=f"evsched-{self.name}",
+                           daemon=False)
         # not daemonic: the exact solver forks its own deadline child; close() and PDEATHSIG end it
         proc.start()
         child.close()

@@ -270,16 +270,17 @@ class TickResult:
     seconds: float
 
 
-def _default_solve(problem: Problem, time_limit: float) -> Schedule:
-    from solver_core.solvers.registry import solve
+def _tick_solver() -> SolveFn:
+    """`auto` with warm starts from tick to tick (solver_core.solvers.ticks)."""
+    from solver_core.solvers.ticks import TickSolver
 
-    return solve(problem, default_solver_name(), time_limit=time_limit)
+    return TickSolver()
 
 
 class RecedingHorizonController:
     """snapshot -> solve (time budget) -> check -> commit -> advance, with a stale fallback.
 
-    `solve_fn(problem, time_limit)` defaults to the registry's 'auto' (or 'exact'); the service
+    `solve_fn(problem, time_limit)` defaults to 'auto' warm-started from the previous tick; the service
     passes one that runs in a killable worker process.
     """
 
@@ -287,7 +288,7 @@ class RecedingHorizonController:
                  checker: Callable[[Problem, Schedule], list[str]] = check) -> None:
         self.problem = problem
         self.time_budget = time_budget
-        self.solve_fn = solve_fn or _default_solve
+        self.solve_fn = solve_fn or _tick_solver()
         self.checker = checker
         self.previous: Schedule | None = None
         self.previous_committed = 0  # steps of `previous` committed since it was made

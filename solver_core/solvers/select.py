@@ -12,10 +12,14 @@ returns no plan in time. The schedule's notes say which solver ran and why.
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 from solver_core.discretise import Discretisation
 from solver_core.problem import Problem
 from solver_core.schedule import Schedule
+
+if TYPE_CHECKING:
+    from solver_core.solvers.scalable import WarmStart
 
 #: Largest estimated arc count (all cars) for which exact is chosen.
 EXACT_MAX_ARCS = 10_000_000
@@ -56,6 +60,13 @@ def choose_solver(problem: Problem, time_budget: float) -> tuple[str, str]:
 
 def solve_auto(problem: Problem, *, time_limit: float = 60.0) -> Schedule:
     """Run the chosen solver under `time_limit`; if exact gives no plan in time, scalable uses the rest."""
+    return solve_auto_state(problem, time_limit=time_limit)[0]
+
+
+def solve_auto_state(problem: Problem, *, time_limit: float = 60.0,
+                     warm_start: WarmStart | None = None) -> tuple[Schedule, WarmStart | None]:
+    """`solve_auto`, warm-starting scalable from `warm_start` and returning its state for the next
+    tick (None when exact ran)."""
     t0 = time.perf_counter()
     name, reason = choose_solver(problem, time_limit)
     if name == "exact":
@@ -65,12 +76,12 @@ def solve_auto(problem: Problem, *, time_limit: float = 60.0) -> Schedule:
         if sched.status.is_ok or not problem.cars:
             sched.notes.insert(0, f"auto: ran exact ({reason})")
             sched.wall_seconds = time.perf_counter() - t0
-            return sched
+            return sched, None
         reason = f"exact returned no plan ({sched.status.message}); fell back to scalable"
-    from solver_core.solvers.scalable import solve_scalable
+    from solver_core.solvers.scalable import solve_scalable_state
 
     remaining = max(0.5, time_limit - (time.perf_counter() - t0))
-    sched = solve_scalable(problem, time_limit=remaining)
+    sched, state = solve_scalable_state(problem, time_limit=remaining, warm_start=warm_start)
     sched.notes.insert(0, f"auto: ran scalable ({reason})")
     sched.wall_seconds = time.perf_counter() - t0
-    return sched
+    return sched, state

@@ -105,3 +105,25 @@ def test_worker_respawns_after_a_kill_outside_the_deadline() -> None:
         assert sched.cars
     finally:
         w.close()
+
+
+def test_loop_worker_warm_starts_consecutive_ticks(data_dir: Any) -> None:
+    """The loop's worker process keeps the last tick's prices and plans: the second `auto` solve of
+    an advanced snapshot starts from them; a one-shot worker never does."""
+    from service.worker import SolverWorker
+    from solver_core.rhc import advance
+    from solver_core.scenarios import irish
+
+    p0 = irish(30, seed=8)
+    loop_w, oneshot = SolverWorker("loop-test", warm_ticks=True), SolverWorker("oneshot-test")
+    try:
+        s0 = loop_w.solve(p0, "auto", 3.0, 60.0)
+        p1 = advance(p0, s0, 1)
+        s1 = loop_w.solve(p1, "auto", 3.0, 60.0)
+        assert any("warm start:" in n for n in s1.notes) and not any("warm start:" in n for n in s0.notes)
+        oneshot.solve(p0, "auto", 3.0, 60.0)
+        s1_cold = oneshot.solve(p1, "auto", 3.0, 60.0)
+        assert not any("warm start:" in n for n in s1_cold.notes)
+    finally:
+        loop_w.close()
+        oneshot.close()
