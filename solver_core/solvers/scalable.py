@@ -124,6 +124,7 @@ class _Best:
     lower: float = -np.inf
     iterations: int = 0
     primal_runs: int = 0
+    prices: tuple[np.ndarray, np.ndarray, list[np.ndarray]] | None = None  # (mu, lam, pi) of `lower`
     history: list[tuple[float, float, float]] = field(default_factory=list)  # (seconds, lower, upper)
 
 
@@ -182,7 +183,9 @@ def _dual_loop(eng: Engine, best: _Best, t0: float, deadline: float, target_gap:
         cv = eng.car_values()
         lower = float(cv.sum() - VALUE_RTOL * np.abs(cv).sum()) + sub  # float32 values: rounding margin
         improved_lb = not np.isfinite(best.lower) or lower > best.lower + 1e-9 * max(1.0, abs(best.lower))
-        best.lower = max(best.lower, lower)
+        if improved_lb:
+            best.lower = lower
+            best.prices = (eng.mu.copy(), eng.lam.copy(), [p.copy() for p in eng.pi])
         if best.iterations % PRIMAL_EVERY == 0:
             for true_wait in (False, True):  # two cheap primal variants per price vector, keep the best
                 _offer(best, eng.simulate(capacity=True, record=True, true_wait=true_wait))
@@ -247,6 +250,8 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
             accepted += n_acc
             _offer(best, searched)
 
+    # a first bound at the starting prices (a warm start's are good: the search may stop at once)
+    _dual_loop(eng, best, t0, deadline, target_gap, 1, init_prices=False)
     # a first share of the search before the prices: a good plan makes a good Polyak target
     remaining = deadline - time.perf_counter()
     search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
@@ -257,6 +262,8 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
     notes.append(f"plan {best.upper - selfish_cost:+.2f} vs the selfish plan (cheapest sense); local search "
                  f"accepted {accepted} group re-plans")
     assert best.sim is not None
+    if best.prices is not None:  # hand on the prices of the best bound, not the last step's
+        eng.mu, eng.lam, eng.pi = best.prices
     paths = car_paths(eng, best.sim)
     wall = time.perf_counter() - t0
     term = TerminationCondition.OPTIMAL if gap <= 1e-9 else TerminationCondition.TIME_LIMIT
