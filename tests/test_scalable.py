@@ -127,3 +127,37 @@ def test_never_worse_than_selfish_and_search_helps(data_dir) -> None:  # type: i
     assert check_schedule(p, base) == []
     assert s.objective <= base.objective + 1e-6 * abs(base.objective)
     assert any("vs the selfish plan" in n for n in s.notes)
+
+
+def test_ruin_and_recreate_leaves_the_group_search_local_optimum() -> None:
+    """Two one-plug stations, four cars that all need a plug: the group search cannot improve the
+    first-come-first-served plan (each group alone finds the plugs taken), taking two or three cars
+    out and putting them back one by one with their waiting priced per path does; never worse,
+    always within capacity."""
+    import time
+
+    import numpy as np
+
+    from solver_core.discretise import Discretisation
+    from solver_core.lagrange.core import Engine
+    from solver_core.lagrange.improve import evaluate, improve, plan_rows
+    from solver_core.lagrange.waited import ruin_recreate
+    from solver_core.solvers.common import split_cars
+    from solver_core.solvers.selfish import selfish_plan
+
+    net = line_network((1, 1, 0, 0), length_km=50.0)
+    p = problem(net, [at_node(f"c{i}", "n0", "n3", 12.0 + (i % 3)) for i in range(4)], horizon=40)
+    disc = Discretisation(p)
+    setups, _ = split_cars(disc)
+    eng = Engine(disc, setups)
+    start = evaluate(eng, plan_rows(selfish_plan(disc, setups)[1]), np.arange(eng.n_cars))
+    local, _ = improve(eng, start, time.perf_counter() + 30, batch=8)
+    assert local.cost == pytest.approx(start.cost)  # the group search is stuck here
+    out, moves = ruin_recreate(eng, local, time.perf_counter() + 5, seed=0)
+    assert moves >= 1 and out.cost < local.cost - 1.0
+    assert (out.U - eng.S_all[:, None]).max() <= 0  # capacity
+    again = evaluate(eng, plan_rows(out), np.arange(eng.n_cars))  # the rows price to the same cost
+    assert again.cost == pytest.approx(out.cost)
+    s = solve_scalable(p, time_limit=8, target_gap=1e-4)  # and through the solver: a valid schedule
+    _valid(p, s)
+    assert s.objective < local.cost - 1.0

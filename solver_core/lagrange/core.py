@@ -235,9 +235,11 @@ class Engine:
         for b, blk in enumerate(self.blocks):
             self._backward_block(blk, self.pi[b].astype(f), dc, (blk.cc + lam_ch[:, :, None]).astype(f))
 
-    def _backward_block(self, blk: Block, pi: np.ndarray, dc: np.ndarray, chc: np.ndarray) -> None:
+    def _backward_block(self, blk: Block, pi: np.ndarray, dc: np.ndarray, chc: np.ndarray,
+                        wait_into: np.ndarray | None = None) -> None:
         """One backward pass over the time layers for all groups of `blk`; `chc[s, k, d]` is the priced
-        cost of charging d levels at station row s in step k."""
+        cost of charging d levels at station row s in step k; a waiting step costs `pi` and leads to
+        the same tensor, or to `wait_into` when given (the next waited-steps slice)."""
         H, N = self.H, self.N
         G, L1, P, Lp = blk.G, blk.L1, blk.P, blk.Lp
         V = blk.V
@@ -247,8 +249,9 @@ class Engine:
         tau_s = self.tau[self.perm]
         E = tau_s.size
         layer_rows = N * Lp
+        after_wait = V if wait_into is None else wait_into
         for k in range(H - 1, -1, -1):
-            Vk = V[k + 1, :, P: P + L1, :] + pi[None, None, :]
+            Vk = after_wait[k + 1, :, P: P + L1, :] + pi[None, None, :]
             if st.size and blk.Dmax:
                 sub = Vk[st]
                 nxt = V[k + 1][st]
@@ -268,6 +271,25 @@ class Engine:
             Vk[:, : blk.lmin, :] = INF
             Vk.reshape(-1)[blk.dest_flat] = 0.0
             V[k, :, P: P + L1, :] = Vk
+
+    def backward_waited(self, cap: int) -> list[list[np.ndarray]]:
+        """Per block, value tensors by waited steps s = 0..cap (absolute, W0 included): a waiting step
+        from s costs w_wait*(2s+1), the true quadratic increment, and leads to slice s+1 (slice cap
+        keeps its increment). Used for small re-plans, where waiting must be priced per path."""
+        f = self.dtype
+        dc = self.drive_costs(self.mu)[self.perm].astype(f)
+        lam_ch = self.lam[self.ch_to_all] if self.st_ch.size else np.zeros((0, self.H))
+        out = []
+        for blk in self.blocks:
+            chc = (blk.cc + lam_ch[:, :, None]).astype(f)
+            slices: list[np.ndarray] = [np.empty(0)] * (cap + 1)
+            nxt = None
+            for s in range(cap, -1, -1):
+                price = np.full(blk.G, self.w_wait * (2 * s + 1), dtype=f)
+                self._backward_block(blk, price, dc, chc, wait_into=nxt)
+                slices[s] = nxt = blk.V.copy()
+            out.append(slices)
+        return out
 
     # ------------------------------------------------------------------ dual value
     def car_values(self) -> np.ndarray:

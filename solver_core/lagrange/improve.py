@@ -83,16 +83,36 @@ def _groups(eng: Engine, batch: int, W: np.ndarray) -> list[_Group]:
     return out
 
 
-def _replan(eng: Engine, grp: _Group, others: SimResult, wait_price: float) -> np.ndarray:
-    """Decision rows (main car indices) of the group re-planned against the others' marginal costs."""
-    if grp.sub is None:
-        grp.sub = Engine(eng.disc, [eng.setups[c] for c in grp.cars])
-    sub = grp.sub
+def others_of(cur: SimResult, own: SimResult) -> SimResult:
+    """Counts and costs of the plan `cur` without the cars whose part is `own`."""
+    return SimResult(sep=cur.sep - own.sep, v=cur.v - own.v, U=cur.U - own.U, W=cur.W - own.W, cost=0.0,
+                     decisions=[])
+
+
+def combined(eng: Engine, others: SimResult, new: SimResult) -> SimResult:
+    """`others` with the re-planned cars' part `new` added back, priced."""
+    res = SimResult(sep=others.sep + new.sep, v=others.v + new.v, U=others.U + new.U, W=others.W + new.W,
+                    cost=0.0, decisions=[])
+    res.cost = eng.aggregate_cost(res)
+    return res
+
+
+def set_marginal_prices(eng: Engine, sub: Engine, others: SimResult) -> None:
+    """Prices of `sub` (an engine over a few cars) at the others' true marginal costs: congestion
+    w(2v+1) per driving step, the station deviation increment, no plug where the others fill it."""
     sub.mu = eng.w_cong * (2.0 * others.v + 1.0)
     if eng.st_all.size:
         target = eng.rho * eng.S_all[:, None]
         sub.lam = eng.C * (np.abs(others.U + 1 - target) - np.abs(others.U - target))
         sub.lam[eng.S_all[:, None] <= others.U] = INF
+
+
+def _replan(eng: Engine, grp: _Group, others: SimResult, wait_price: float) -> np.ndarray:
+    """Decision rows (main car indices) of the group re-planned against the others' marginal costs."""
+    if grp.sub is None:
+        grp.sub = Engine(eng.disc, [eng.setups[c] for c in grp.cars])
+    sub = grp.sub
+    set_marginal_prices(eng, sub, others)
     for p in sub.pi:
         p[:] = wait_price
     sub.backward()
@@ -117,15 +137,11 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
                 return cur, accepted
             mine = np.isin(rows[:, 0], grp.cars)
             own = evaluate(eng, rows[mine], grp.cars)
-            others = SimResult(sep=cur.sep - own.sep, v=cur.v - own.v, U=cur.U - own.U, W=cur.W - own.W,
-                               cost=0.0, decisions=[])
+            others = others_of(cur, own)
             w0 = eng.w0[grp.cars]
             for price in {_wait_price(eng, w0), _wait_price(eng, w0 + own.W[grp.cars])}:
                 new_rows = _replan(eng, grp, others, price)
-                new = evaluate(eng, new_rows, grp.cars)
-                cand = SimResult(sep=others.sep + new.sep, v=others.v + new.v, U=others.U + new.U,
-                                 W=others.W + new.W, cost=0.0, decisions=[])
-                cand.cost = eng.aggregate_cost(cand)
+                cand = combined(eng, others, evaluate(eng, new_rows, grp.cars))
                 if cand.cost < cur.cost - 1e-9 * max(1.0, abs(cur.cost)):
                     rows = np.concatenate([rows[~mine], new_rows])
                     cand.decisions = [tuple(rows.T.copy())]

@@ -11,7 +11,9 @@
    valid lower bound at any prices. Prices move by Polyak subgradient steps towards the best plan.
 3. Primal: capacity-aware forward simulations under the prices now and then, then a local search
    (`solver_core.lagrange.improve`) that re-plans small batches of cars against the others' real
-   marginal costs and keeps only improvements. Every plan respects capacity; the best is kept.
+   marginal costs and keeps only improvements; once it converges, ruin and recreate
+   (`solver_core.lagrange.waited`) with waiting priced per path until the budget ends. Every plan
+   respects capacity; the best is kept.
 4. Warm start: prices and plans of the previous tick, shifted by the steps the state advanced.
 """
 
@@ -26,6 +28,7 @@ from solver_core.discretise import Discretisation
 from solver_core.lagrange.assemble import car_paths
 from solver_core.lagrange.core import K_CHARGE, K_DRIVE, K_WAIT, VALUE_RTOL, Engine, SimResult
 from solver_core.lagrange.improve import evaluate, improve, plan_rows
+from solver_core.lagrange.waited import ruin_recreate
 from solver_core.plan import assemble_schedule
 from solver_core.problem import Problem
 from solver_core.schedule import Schedule, Status, TerminationCondition
@@ -240,14 +243,19 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
     if warm_start is not None:
         _apply_warm(eng, warm_start)
         notes.append(f"warm start: prices shifted by {warm_start.shift} steps")
-    accepted = 0
+    accepted = lns_accepted = 0
 
-    def search(until: float) -> None:
-        nonlocal accepted
+    def search(until: float, *, last: bool = False) -> None:
+        nonlocal accepted, lns_accepted
+        good_enough = best.lower / (1.0 - target_gap) if target_gap < 1 else np.inf
         if _gap(best) > target_gap and best.sim is not None:
-            searched, n_acc = improve(eng, best.sim, until, batch=SEARCH_BATCH,
-                                      good_enough=best.lower / (1.0 - target_gap) if target_gap < 1 else np.inf)
+            searched, n_acc = improve(eng, best.sim, until, batch=SEARCH_BATCH, good_enough=good_enough)
             accepted += n_acc
+            _offer(best, searched)
+        # the group search has converged with time to spare: ruin and recreate till the deadline
+        if last and _gap(best) > target_gap and best.sim is not None and time.perf_counter() < until:
+            searched, n_acc = ruin_recreate(eng, best.sim, until, seed=eng.n_cars, good_enough=good_enough)
+            lns_accepted += n_acc
             _offer(best, searched)
 
     # a first bound at the starting prices (a warm start's are good: the search may stop at once)
@@ -257,10 +265,10 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
     search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
     dual_end = deadline - (1.0 - FIRST_SEARCH_SHARE) * search_share * remaining
     _dual_loop(eng, best, t0, dual_end, target_gap, max_iterations, init_prices=warm_start is None)
-    search(deadline)
+    search(deadline, last=True)
     gap = _gap(best)
     notes.append(f"plan {best.upper - selfish_cost:+.2f} vs the selfish plan (cheapest sense); local search "
-                 f"accepted {accepted} group re-plans")
+                 f"accepted {accepted} group re-plans, {lns_accepted} ruin-and-recreate moves")
     assert best.sim is not None
     if best.prices is not None:  # hand on the prices of the best bound, not the last step's
         eng.mu, eng.lam, eng.pi = best.prices

@@ -1,0 +1,130 @@
+"""Re-plans with waiting priced per path: the last stage of the local search (ruin and recreate).
+
+The group re-plans of `improve` price a waiting step at one constant, which misleads where queues
+are long and the quadratic waiting cost decides who waits: a car that waits 6 steps pays 3.6, two
+cars that wait 3 pay 1.8. Here a few cars that meet at one station are taken out and put back one
+at a time, each against all the others' true marginal costs by a DP over (step, node, level,
+waited steps), so its own waiting costs exactly w((W0+W)^2 - W0^2) up to `WAIT_CAP` waited steps;
+the result is kept only if the true aggregate cost falls. Each car put back costs up to WAIT_CAP+1
+small backward passes, so this runs only once the group search has converged (small or lightly
+loaded problems).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from solver_core.lagrange.core import K_ARRIVE, K_CHARGE, K_DRIVE, K_END, K_WAIT, Engine, SimResult
+from solver_core.lagrange.improve import combined, evaluate, others_of, plan_rows, set_marginal_prices
+
+#: Waited steps tracked exactly; beyond it each further step is priced at the cap's increment.
+WAIT_CAP = 16
+
+
+def walk_waited(sub: Engine, slices: list[np.ndarray], used: np.ndarray) -> np.ndarray:
+    """Decision rows of the sub-engine's only car along its waited-steps value tensors (`slices[s]`
+    for s waited steps), charging only where `used[station row, k]` leaves a plug."""
+    H, c = sub.H, 0
+    blk = sub.blocks[0]
+    g, P = int(sub.group_of[c]), blk.P
+    dc = sub.drive_costs(sub.mu)
+    lam_ch = sub.lam[sub.ch_to_all] if sub.st_ch.size else np.zeros((0, H))
+    node, level, k = int(sub.start_node[c]), int(sub.start_level[c]), int(sub.start_step[c])
+    waited = int(sub.w0[c])
+    cap = len(slices) - 1
+    rows: list[tuple[int, int, int, int, int, int]] = []
+    if sub.entry_edge[c] >= 0 and sub.entry_steps[c] > H:
+        return np.zeros((0, 6), dtype=np.int64)  # the whole horizon on its first edge: nothing to decide
+    while True:
+        if node == sub.dest[c] and level >= sub.arr[c]:
+            rows.append((c, k, K_ARRIVE, 0, node, level))
+            break
+        if k >= H:
+            rows.append((c, k, K_END, 0, node, level))
+            break
+        s = min(waited, cap)
+        here, after_wait = slices[s], slices[min(s + 1, cap)]
+        best_v = sub.w_wait * (2 * waited + 1) + float(after_wait[k + 1, node, P + level, g])
+        best = (K_WAIT, 0)
+        for e in sub.out_pad[node]:
+            if e < 0:
+                break
+            lv = level - int(blk.cons[e])
+            if lv < blk.lmin:
+                continue
+            t = min(k + int(sub.tau[e]), H)
+            v = float(dc[e, k]) + float(here[t, int(sub.head[e]), P + lv, g])
+            if v < best_v:
+                best_v, best = v, (K_DRIVE, int(e))
+        r = int(sub.ch_row[node])
+        if r >= 0 and used[sub.st_row[node], k] < sub.disc.chargers[node]:
+            for d in range(1, int(blk.gain[node, level]) + 1):
+                v = float(blk.cc[r, k, d] + lam_ch[r, k]) + float(here[k + 1, node, P + level + d, g])
+                if v < best_v:
+                    best_v, best = v, (K_CHARGE, d)
+        if not np.isfinite(best_v):
+            raise RuntimeError("a car has no finite move (model inconsistency)")
+        kind, arg = best
+        rows.append((c, k, kind, arg, node, level))
+        if kind == K_WAIT:
+            waited += 1
+            k += 1
+        elif kind == K_CHARGE:
+            used[sub.st_row[node], k] += 1
+            level += arg
+            k += 1
+        else:
+            level -= int(blk.cons[arg])
+            k += int(sub.tau[arg])
+            node = int(sub.head[arg])
+            if k > H:  # still on the edge at the horizon: its terminal cost is priced by `evaluate`
+                break
+    return np.array(rows, dtype=np.int64).reshape(-1, 6)
+
+
+def _reinsert(eng: Engine, cur: SimResult, rows: np.ndarray, order: np.ndarray,
+              cap: int) -> tuple[SimResult, np.ndarray]:
+    """`cur` with the cars of `order` removed and put back one by one, each by its waited DP against
+    everyone else (the cars put back before it included)."""
+    mine = np.isin(rows[:, 0], order)
+    others = others_of(cur, evaluate(eng, rows[mine], order))
+    kept = [rows[~mine]]
+    for c in order:
+        car = np.array([c])
+        sub = Engine(eng.disc, [eng.setups[c]])
+        set_marginal_prices(eng, sub, others)
+        new_rows = walk_waited(sub, sub.backward_waited(cap)[0], others.U.copy())
+        new_rows[:, 0] = c
+        others = combined(eng, others, evaluate(eng, new_rows, car))
+        kept.append(new_rows)
+    return others, np.concatenate(kept)
+
+
+def ruin_recreate(eng: Engine, plan: SimResult, deadline: float, *, seed: int = 0, max_cars: int = 4,
+                  good_enough: float = -np.inf) -> tuple[SimResult, int]:
+    """Large-neighbourhood search: take 1 to `max_cars` cars that charge or wait at one station
+    (drawn at random, seeded), put them back one by one in a random order by their waited DP, keep
+    the result if the true aggregate cost falls and every station stays within capacity; until
+    `deadline` or a cost at most `good_enough`. Returns (plan, accepted moves)."""
+    rng = np.random.default_rng(seed)
+    rows = plan_rows(plan)
+    cur = evaluate(eng, rows, np.arange(eng.n_cars))
+    cap_ok = eng.S_all[:, None]
+    accepted = 0
+    while time.perf_counter() < deadline and cur.cost > good_enough:
+        at_station = np.isin(rows[:, 2], (K_CHARGE, K_WAIT)) & (eng.st_row[rows[:, 4]] >= 0)
+        if not at_station.any():
+            break
+        st = rng.choice(np.unique(rows[at_station, 4]))
+        users = np.unique(rows[at_station & (rows[:, 4] == st), 0])
+        pick = rng.choice(users, size=int(rng.integers(1, min(max_cars, users.size) + 1)), replace=False)
+        cap = min(WAIT_CAP, int(cur.W.max(initial=0) + eng.w0.max(initial=0)) + 4)
+        cand, cand_rows = _reinsert(eng, cur, rows, rng.permutation(pick), cap)
+        if cand.cost < cur.cost - 1e-9 * max(1.0, abs(cur.cost)) and (cand.U - cap_ok).max(initial=0) <= 0:
+            rows = cand_rows
+            cand.decisions = [tuple(rows.T.copy())]
+            cur = cand
+            accepted += 1
+    return cur, accepted
