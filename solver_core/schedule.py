@@ -31,8 +31,10 @@ class TerminationCondition(str, Enum):
     """Why the solver stopped (linopy's TerminationCondition)."""
 
     OPTIMAL = "optimal"
+    TARGET_GAP = "target_gap"  # stopped at the caller's target gap: certified within it of the optimum
     FEASIBLE = "feasible"  # a valid plan from a heuristic that claims no bound (the selfish baseline)
     TIME_LIMIT = "time_limit"
+    ITERATION_LIMIT = "iteration_limit"  # stopped before its budget: iterations at their cap, search converged
     INFEASIBLE = "infeasible"
     NO_SOLUTION = "no_solution"
     ERROR = "error"
@@ -41,8 +43,10 @@ class TerminationCondition(str, Enum):
 #: The status each termination condition implies.
 STATUS_OF_TERMINATION: dict[TerminationCondition, SolverStatus] = {
     TerminationCondition.OPTIMAL: SolverStatus.OK,
+    TerminationCondition.TARGET_GAP: SolverStatus.OK,
     TerminationCondition.FEASIBLE: SolverStatus.OK,
     TerminationCondition.TIME_LIMIT: SolverStatus.WARNING,
+    TerminationCondition.ITERATION_LIMIT: SolverStatus.WARNING,
     TerminationCondition.INFEASIBLE: SolverStatus.WARNING,
     TerminationCondition.NO_SOLUTION: SolverStatus.ERROR,
     TerminationCondition.ERROR: SolverStatus.ERROR,
@@ -62,8 +66,9 @@ class Status:
 
     @property
     def is_ok(self) -> bool:
-        return self.termination in (TerminationCondition.OPTIMAL, TerminationCondition.FEASIBLE,
-                                    TerminationCondition.TIME_LIMIT)
+        return self.termination in (TerminationCondition.OPTIMAL, TerminationCondition.TARGET_GAP,
+                                    TerminationCondition.FEASIBLE, TerminationCondition.TIME_LIMIT,
+                                    TerminationCondition.ITERATION_LIMIT)
 
 
 COST_TERMS: tuple[str, ...] = (

@@ -213,7 +213,7 @@ def _dual_loop(eng: Engine, best: _Best, t0: float, deadline: float, target_gap:
 def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_start: WarmStart | None = None,
                          target_gap: float = 0.02, max_iterations: int = 500,
                          search_share: float = SEARCH_SHARE) -> tuple[Schedule, WarmStart]:
-    """`solve_scalable`, also returning the prices for a warm start of the next tick."""
+    """`solve_scalable`, also returning its prices and plans for a warm start of the next tick."""
     t0 = time.perf_counter()
     disc = Discretisation(problem)
     setups, unserved = split_cars(disc)
@@ -274,7 +274,14 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
         eng.mu, eng.lam, eng.pi = best.prices
     paths = car_paths(eng, best.sim)
     wall = time.perf_counter() - t0
-    term = TerminationCondition.OPTIMAL if gap <= 1e-9 else TerminationCondition.TIME_LIMIT
+    if gap <= 1e-9:
+        term = TerminationCondition.OPTIMAL
+    elif gap <= target_gap:
+        term = TerminationCondition.TARGET_GAP
+    elif time.perf_counter() < deadline - 0.05 * max(0.1, time_limit):  # finished well inside its budget
+        term = TerminationCondition.ITERATION_LIMIT
+    else:
+        term = TerminationCondition.TIME_LIMIT
     msg = (f"gap {gap:.4%} after {best.iterations} price iterations"
            + ("" if gap <= target_gap else f" (target {target_gap:.2%} not reached)"))
     notes.append(msg)
