@@ -34,7 +34,7 @@ class TerminationCondition(str, Enum):
     TARGET_GAP = "target_gap"  # stopped at the caller's target gap: certified within it of the optimum
     FEASIBLE = "feasible"  # a valid plan from a heuristic that claims no bound (the selfish baseline)
     TIME_LIMIT = "time_limit"
-    ITERATION_LIMIT = "iteration_limit"  # stopped before its budget: iterations at their cap, search converged
+    ITERATION_LIMIT = "iteration_limit"  # stopped inside its budget: iterations at their cap, search done
     INFEASIBLE = "infeasible"
     NO_SOLUTION = "no_solution"
     ERROR = "error"

@@ -98,7 +98,7 @@ def test_warm_plan_replays_the_previous_plan(data_dir) -> None:  # type: ignore[
     assert replay is not None and kept == len(setups)
     s1 = solve_scalable(p1, time_limit=6, warm_start=w1)
     _valid(p1, s1)
-    assert any(f"warm start: {len(setups)} of {len(setups)} cars keep" in n for n in s1.notes)
+    assert any(f"warm start: {len(setups)} of {len(setups)} cars replay" in n for n in s1.notes)
     # a car whose first remaining drive does not leave its node (telemetry moved it) is refused
     c, moves = next((c, m) for c, m in keep.items() if m and m[0][0] == K_DRIVE)
     wrong = next(e for e in range(eng.E) if int(eng.tail[e]) != int(eng.start_node[c]))
@@ -161,3 +161,53 @@ def test_ruin_and_recreate_leaves_the_group_search_local_optimum() -> None:
     s = solve_scalable(p, time_limit=8, target_gap=1e-4)  # and through the solver: a valid schedule
     _valid(p, s)
     assert s.objective < local.cost - 1.0
+
+
+def test_a_plan_that_runs_out_goes_on_by_the_lone_best_response() -> None:
+    """A replayed plan with no moves left (or none at all) is continued by the car's lone best
+    response, not by waiting: with empty plans every car drives and charges as its lone plan does
+    (one plug, three cars: the queue delays two of them, the last past the horizon), and no plug is
+    over-used."""
+    import numpy as np
+
+    from solver_core.discretise import Discretisation
+    from solver_core.lagrange.core import K_ARRIVE, K_WAIT, Engine
+    from solver_core.lagrange.improve import evaluate, plan_rows
+    from solver_core.solvers.common import split_cars
+    from solver_core.solvers.selfish import lone_moves, play_fcfs
+
+    net = line_network((1, 0, 0), length_km=60.0)
+    p = problem(net, [at_node(f"c{i}", "n0", "n2", 12.0) for i in range(3)], horizon=30)
+    disc = Discretisation(p)
+    setups, _ = split_cars(disc)
+    eng = Engine(disc, setups, dtype=np.float64)
+    moves = lone_moves(eng, congestion=eng.w_cong, waiting=eng.w_wait)
+    planned = evaluate(eng, plan_rows(play_fcfs(eng, moves)), np.arange(3))
+    went_on = evaluate(eng, plan_rows(play_fcfs(eng, [[] for _ in moves], lone=eng)), np.arange(3))
+    waited_out = evaluate(eng, plan_rows(play_fcfs(eng, [[] for _ in moves])), np.arange(3))
+    assert went_on.cost == pytest.approx(planned.cost)  # same decisions as the lone plans
+    assert (went_on.U - eng.S_all[:, None]).max() <= 0
+    rows = plan_rows(play_fcfs(eng, [[] for _ in moves], lone=eng))
+    lone_rows = plan_rows(play_fcfs(eng, moves))
+    arrived = set(rows[rows[:, 2] == K_ARRIVE, 0].tolist())
+    assert arrived == set(lone_rows[lone_rows[:, 2] == K_ARRIVE, 0].tolist()) and len(arrived) >= 2
+    # without the lone engine the cars only wait: every step a wait, nobody arrives
+    assert waited_out.W.tolist() == [30, 30, 30] and waited_out.cost > went_on.cost
+    assert not (rows[:, 2] == K_WAIT).all()
+
+
+def test_status_says_why_it_stopped(data_dir) -> None:  # type: ignore[no-untyped-def]
+    from solver_core.schedule import TerminationCondition
+    from solver_core.solvers.scalable import solve_scalable_state
+
+    p = irish(10, seed=1)
+    s = solve_scalable(p, time_limit=10)  # the default 2 % is reached at once
+    assert s.status.termination is TerminationCondition.TARGET_GAP and s.gap is not None and s.gap <= 0.02
+    # two cars on one road, no station: two price iterations cannot close the congestion gap; the
+    # search has nothing left to do long before the 20 s budget
+    two = problem(line_network((0, 0, 0), length_km=50.0), [at_node(f"c{i}", "n0", "n2", 60.0) for i in range(2)],
+                  horizon=12)
+    s2, _ = solve_scalable_state(two, time_limit=20, target_gap=0.0, max_iterations=2)
+    _valid(two, s2)
+    assert s2.gap is not None and s2.gap > 0
+    assert s2.status.termination is TerminationCondition.ITERATION_LIMIT and s2.wall_seconds < 10

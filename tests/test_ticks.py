@@ -16,8 +16,8 @@ def test_steps_between_reads_the_clock() -> None:
     at = lambda h: dataclasses.replace(p, start_hour=h)  # noqa: E731
     assert steps_between(p, at(8.0)) == 0
     assert steps_between(p, at(8.0 + 1 / 12)) == 1
-    assert steps_between(p, at(12.0)) == 48  # the last step of the horizon still overlaps
-    assert steps_between(p, at(12.0 + 1 / 12)) is None  # past the horizon: nothing to reuse
+    assert steps_between(p, at(12.0 - 1 / 12)) == 47  # one step of the old plan left
+    assert steps_between(p, at(12.0)) is None  # at the old horizon: nothing to reuse
     assert steps_between(p, at(8.02)) is None  # off the step grid
     late = dataclasses.replace(p, start_hour=23.95)
     assert steps_between(late, dataclasses.replace(p, start_hour=0.0333333333333)) == 1  # wraps at midnight
@@ -34,7 +34,7 @@ def test_tick_solver_warm_starts_the_next_tick_and_forgets_on_a_new_network(data
     s1 = solve(p1, 4.0)
     assert check_schedule(p1, s1) == []
     served = len(s1.cars)
-    assert any(f"warm start: {served} of {served} cars keep their previous plan" in n for n in s1.notes)
+    assert any(f"warm start: {served} of {served} cars replay their previous plan" in n for n in s1.notes)
     # same cars on a changed network (one edge dropped): nothing of the old tick is reused
     net = p1.network
     changed = Network(net.nodes, net.edges[:-1], net.name)

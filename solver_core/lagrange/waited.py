@@ -23,14 +23,43 @@ from solver_core.lagrange.improve import combined, evaluate, others_of, plan_row
 WAIT_CAP = 16
 
 
+def best_move(eng: Engine, c: int, k: int, node: int, level: int, here: np.ndarray, after_wait: np.ndarray,
+              wait_cost: float, dc: np.ndarray, lam_ch: np.ndarray, used: np.ndarray | None) -> tuple[int, int]:
+    """Car c's cheapest move at (k, node, level) by the value tensors `here` (after a drive or a
+    charge) and `after_wait` (after a wait costing `wait_cost`), drives priced `dc`, charges by the
+    engine's charge costs plus `lam_ch`; with `used`, only where a plug is left at step k."""
+    blk = eng.blocks[eng.block_of[c]]
+    g, P, H = int(eng.group_of[c]), blk.P, eng.H
+    best_v = wait_cost + float(after_wait[k + 1, node, P + level, g])
+    best = (K_WAIT, 0)
+    for e in eng.out_pad[node]:
+        if e < 0:
+            break
+        lv = level - int(blk.cons[e])
+        if lv < blk.lmin:
+            continue
+        t = min(k + int(eng.tau[e]), H)
+        v = float(dc[e, k]) + float(here[t, int(eng.head[e]), P + lv, g])
+        if v < best_v:
+            best_v, best = v, (K_DRIVE, int(e))
+    r = int(eng.ch_row[node])
+    if r >= 0 and (used is None or used[eng.st_row[node], k] < eng.disc.chargers[node]):
+        for d in range(1, int(blk.gain[node, level]) + 1):
+            v = float(blk.cc[r, k, d] + lam_ch[r, k]) + float(here[k + 1, node, P + level + d, g])
+            if v < best_v:
+                best_v, best = v, (K_CHARGE, d)
+    if not np.isfinite(best_v):
+        raise RuntimeError("a car has no finite move (model inconsistency)")
+    return best
+
+
 def walk_waited(sub: Engine, slices: list[np.ndarray], used: np.ndarray) -> np.ndarray:
     """Decision rows of the sub-engine's only car along its waited-steps value tensors (`slices[s]`
     for s waited steps), charging only where `used[station row, k]` leaves a plug."""
     H, c = sub.H, 0
-    blk = sub.blocks[0]
-    g, P = int(sub.group_of[c]), blk.P
     dc = sub.drive_costs(sub.mu)
     lam_ch = sub.lam[sub.ch_to_all] if sub.st_ch.size else np.zeros((0, H))
+    blk = sub.blocks[0]
     node, level, k = int(sub.start_node[c]), int(sub.start_level[c]), int(sub.start_step[c])
     waited = int(sub.w0[c])
     cap = len(slices) - 1
@@ -45,28 +74,8 @@ def walk_waited(sub: Engine, slices: list[np.ndarray], used: np.ndarray) -> np.n
             rows.append((c, k, K_END, 0, node, level))
             break
         s = min(waited, cap)
-        here, after_wait = slices[s], slices[min(s + 1, cap)]
-        best_v = sub.w_wait * (2 * waited + 1) + float(after_wait[k + 1, node, P + level, g])
-        best = (K_WAIT, 0)
-        for e in sub.out_pad[node]:
-            if e < 0:
-                break
-            lv = level - int(blk.cons[e])
-            if lv < blk.lmin:
-                continue
-            t = min(k + int(sub.tau[e]), H)
-            v = float(dc[e, k]) + float(here[t, int(sub.head[e]), P + lv, g])
-            if v < best_v:
-                best_v, best = v, (K_DRIVE, int(e))
-        r = int(sub.ch_row[node])
-        if r >= 0 and used[sub.st_row[node], k] < sub.disc.chargers[node]:
-            for d in range(1, int(blk.gain[node, level]) + 1):
-                v = float(blk.cc[r, k, d] + lam_ch[r, k]) + float(here[k + 1, node, P + level + d, g])
-                if v < best_v:
-                    best_v, best = v, (K_CHARGE, d)
-        if not np.isfinite(best_v):
-            raise RuntimeError("a car has no finite move (model inconsistency)")
-        kind, arg = best
+        kind, arg = best_move(sub, c, k, node, level, slices[s], slices[min(s + 1, cap)],
+                              sub.w_wait * (2 * waited + 1), dc, lam_ch, used)
         rows.append((c, k, kind, arg, node, level))
         if kind == K_WAIT:
             waited += 1

@@ -174,40 +174,60 @@ def _gap(best: _Best) -> float:
     return max(0.0, best.upper - best.lower) / max(1.0, abs(best.upper))
 
 
-def _dual_loop(eng: Engine, best: _Best, t0: float, deadline: float, target_gap: float, max_iterations: int,
-               init_prices: bool) -> None:
-    """Subgradient iterations: each one a backward pass, the dual value (a bound), two capacity-aware
-    primal simulations, and a Polyak step; until `target_gap`, `deadline` or `max_iterations`."""
-    theta, stall = 1.0, 0
-    t_loop, done = time.perf_counter(), 0
-    while True:
+@dataclass
+class _Dual:
+    """The price iterations' state across the calls of `_dual_loop`: step size and stall count, the
+    running time per iteration, and the step the last evaluation prepared but did not take (the
+    value tensors of those prices stay in the engine until then: the search uses sub-engines)."""
+
+    init_prices: bool = False  # cold start: the next step sets prices from the incumbent
+    theta: float = 1.0
+    stall: int = 0
+    per_iter: float = 0.0
+    pending: tuple[float, bool, np.ndarray, np.ndarray, np.ndarray] | None = None  # lower, improved, v*, U*, W*
+
+
+def _take_step(eng: Engine, best: _Best, dual: _Dual) -> None:
+    assert dual.pending is not None and best.sim is not None
+    lower, improved, vs, us, wst = dual.pending
+    dual.pending = None
+    if dual.init_prices:
+        _init_prices_from(eng, best.sim)
+        dual.init_prices = False
+        return
+    dual.stall = 0 if improved else dual.stall + 1
+    if dual.stall >= 3:
+        dual.theta, dual.stall = 0.5 * dual.theta, 0
+    _step(eng, eng.simulate(capacity=False), vs, us, wst, best.upper - lower, dual.theta)
+
+
+def _dual_loop(eng: Engine, best: _Best, dual: _Dual, t0: float, deadline: float, target_gap: float,
+               max_iterations: int) -> None:
+    """Price iterations, each a step from the last prices, a backward pass, the dual value (a bound)
+    and now and then two capacity-aware primal simulations; until `target_gap`, until the next one
+    would pass `deadline`, or `max_iterations` in all."""
+    while best.iterations < max_iterations and _gap(best) > target_gap:
+        t = time.perf_counter()
+        if t + dual.per_iter > deadline:
+            return
+        if dual.pending is not None:
+            _take_step(eng, best, dual)
         eng.backward()
         sub, vs, us, wst = eng.sub_values()
         cv = eng.car_values()
         lower = float(cv.sum() - VALUE_RTOL * np.abs(cv).sum()) + sub  # float32 values: rounding margin
-        improved_lb = not np.isfinite(best.lower) or lower > best.lower + 1e-9 * max(1.0, abs(best.lower))
-        if improved_lb:
+        improved = not np.isfinite(best.lower) or lower > best.lower + 1e-9 * max(1.0, abs(best.lower))
+        if improved:
             best.lower = lower
             best.prices = (eng.mu.copy(), eng.lam.copy(), [p.copy() for p in eng.pi])
         if best.iterations % PRIMAL_EVERY == 0:
             for true_wait in (False, True):  # two cheap primal variants per price vector, keep the best
                 _offer(best, eng.simulate(capacity=True, record=True, true_wait=true_wait))
         best.iterations += 1
-        done += 1
+        dual.pending = (lower, improved, vs, us, wst)
         now = time.perf_counter()
         best.history.append((now - t0, best.lower, best.upper))
-        per_iter = (now - t_loop) / done  # this loop's iterations only: setup time is not an iteration
-        if _gap(best) <= target_gap or now + per_iter > deadline or best.iterations >= max_iterations:
-            return
-        if init_prices:
-            assert best.sim is not None
-            _init_prices_from(eng, best.sim)
-            init_prices = False
-            continue
-        stall = 0 if improved_lb else stall + 1
-        if stall >= 3:
-            theta, stall = 0.5 * theta, 0
-        _step(eng, eng.simulate(capacity=False), vs, us, wst, best.upper - lower, theta)
+        dual.per_iter = now - t if dual.per_iter == 0.0 else 0.5 * (dual.per_iter + now - t)
 
 
 def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_start: WarmStart | None = None,
@@ -237,9 +257,11 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
     _offer(best, evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars)))
     selfish_cost = best.upper
     if warm_plan is not None:
-        _offer(best, evaluate(eng, plan_rows(warm_plan), np.arange(eng.n_cars)))
-        notes.append(f"warm start: {kept} of {len(setups)} cars keep their previous plan "
-                     f"({best.upper - selfish_cost:+.2f} vs all selfish)")
+        replay = evaluate(eng, plan_rows(warm_plan), np.arange(eng.n_cars))
+        _offer(best, replay)
+        notes.append(f"warm start: {kept} of {len(setups)} cars replay their previous plan, "
+                     f"{replay.cost - selfish_cost:+.2f} vs all selfish: "
+                     + ("the start" if replay.cost < selfish_cost else "not used"))
     if warm_start is not None:
         _apply_warm(eng, warm_start)
         notes.append(f"warm start: prices shifted by {warm_start.shift} steps")
@@ -258,14 +280,16 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
             lns_accepted += n_acc
             _offer(best, searched)
 
+    dual = _Dual(init_prices=warm_start is None)
     # a first bound at the starting prices (a warm start's are good: the search may stop at once)
-    _dual_loop(eng, best, t0, deadline, target_gap, 1, init_prices=False)
+    _dual_loop(eng, best, dual, t0, deadline, target_gap, 1)
     # a first share of the search before the prices: a good plan makes a good Polyak target
     remaining = deadline - time.perf_counter()
     search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
     dual_end = deadline - (1.0 - FIRST_SEARCH_SHARE) * search_share * remaining
-    _dual_loop(eng, best, t0, dual_end, target_gap, max_iterations, init_prices=warm_start is None)
+    _dual_loop(eng, best, dual, t0, dual_end, target_gap, max_iterations)
     search(deadline, last=True)
+    _dual_loop(eng, best, dual, t0, deadline, target_gap, max_iterations)  # time the search left over
     gap = _gap(best)
     notes.append(f"plan {best.upper - selfish_cost:+.2f} vs the selfish plan (cheapest sense); local search "
                  f"accepted {accepted} group re-plans, {lns_accepted} ruin-and-recreate moves")
@@ -278,8 +302,8 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
         term = TerminationCondition.OPTIMAL
     elif gap <= target_gap:
         term = TerminationCondition.TARGET_GAP
-    elif time.perf_counter() < deadline - 0.05 * max(0.1, time_limit):  # finished well inside its budget
-        term = TerminationCondition.ITERATION_LIMIT
+    elif best.iterations >= max_iterations and time.perf_counter() < deadline - 0.05 * max(0.1, time_limit):
+        term = TerminationCondition.ITERATION_LIMIT  # prices at their cap, search done, budget left
     else:
         term = TerminationCondition.TIME_LIMIT
     msg = (f"gap {gap:.4%} after {best.iterations} price iterations"

@@ -25,6 +25,7 @@ import numpy as np
 from solver_core.discretise import CarSetup, Discretisation
 from solver_core.lagrange.assemble import car_paths
 from solver_core.lagrange.core import K_ARRIVE, K_CHARGE, K_DRIVE, K_END, K_WAIT, Engine, SimResult
+from solver_core.lagrange.waited import best_move
 from solver_core.plan import assemble_schedule
 from solver_core.problem import Problem
 from solver_core.schedule import Schedule, Status, TerminationCondition
@@ -76,11 +77,17 @@ def lone_moves(eng: Engine, *, congestion: float, waiting: float) -> list[list[t
     return [[(kd, a) for _, kd, a in sorted(m)] for m in moves]
 
 
-def play_fcfs(eng: Engine, plans: list[list[tuple[int, int]]]) -> SimResult:
+def play_fcfs(eng: Engine, plans: list[list[tuple[int, int]]], lone: Engine | None = None) -> SimResult:
     """Play each car's moves [(kind, arg)] out with first-come-first-served queues at stations (the
-    moves must be valid from the car's start: see `replayable`)."""
+    moves must be valid from the car's start: see `replayable`). A car whose moves run out before
+    it arrives (a previous tick's plan) goes on by its lone best response from `lone`'s value
+    tensors and prices (an engine over the same cars after `lone_moves`), or waits without one."""
     H = eng.H
     n = eng.n_cars
+    plans = [list(m) for m in plans]
+    if lone is not None:
+        lone_dc = lone.drive_costs(lone.mu)
+        lone_lam = lone.lam[lone.ch_to_all] if lone.st_ch.size else np.zeros((0, H))
     node = eng.start_node.tolist()
     level = eng.start_level.tolist()
     tnext = eng.start_step.tolist()
@@ -105,8 +112,14 @@ def play_fcfs(eng: Engine, plans: list[list[tuple[int, int]]]) -> SimResult:
                 dec.append((c, k, K_END, 0, node[c], level[c]))
                 done[c] = True
                 continue
-            # moves run out before the horizon only for a previous tick's plan: wait where it is
-            kind, arg = plans[c][pos[c]] if pos[c] < len(plans[c]) else (K_WAIT, 0)
+            if pos[c] >= len(plans[c]):  # only a previous tick's plan runs out before the horizon
+                if lone is None:
+                    plans[c].append((K_WAIT, 0))
+                else:
+                    V = lone.blocks[lone.block_of[c]].V
+                    pi = float(lone.pi[lone.block_of[c]][lone.group_of[c]])
+                    plans[c].append(best_move(lone, c, k, node[c], level[c], V, V, pi, lone_dc, lone_lam, None))
+            kind, arg = plans[c][pos[c]]
             if kind == K_CHARGE:
                 if queued_since[c] is None:
                     queued_since[c] = k
@@ -120,7 +133,7 @@ def play_fcfs(eng: Engine, plans: list[list[tuple[int, int]]]) -> SimResult:
                 dec.append((c, k, K_END, 0, node[c], level[c]))
                 done[c] = True
                 continue
-            pos[c] = min(pos[c] + 1, len(plans[c]))
+            pos[c] += 1
             charging_prev[c] = -1
             if kind == K_WAIT:
                 dec.append((c, k, K_WAIT, 0, node[c], level[c]))
@@ -208,7 +221,7 @@ def start_plans(disc: Discretisation, setups: list[CarSetup],
         if replayable(eng, c, m):
             moves[c] = m
             kept += 1
-    return eng, selfish, play_fcfs(eng, moves), kept
+    return eng, selfish, play_fcfs(eng, moves, lone=eng), kept
 
 
 def solve_selfish(problem: Problem, *, time_limit: float = 60.0) -> Schedule:

@@ -15,12 +15,13 @@ from solver_core.solvers.select import solve_auto_state
 
 def steps_between(before: Problem, after: Problem) -> int | None:
     """Whole steps from `before`'s start to `after`'s (start hours wrap at midnight), or None when
-    the two do not share a step grid or `after` is past `before`'s horizon."""
+    the two do not share a step grid or `after` starts at or past `before`'s horizon (nothing of the
+    old plan is left). A jump of whole days is not seen; the replayed plans are checked anyway."""
     if before.step_minutes != after.step_minutes:
         return None
     hours = math.fmod(after.start_hour - before.start_hour + 48.0, 24.0)
     steps = round(hours / after.step_hours)
-    if abs(steps * after.step_hours - hours) > 1e-6 or steps > before.horizon:
+    if abs(steps * after.step_hours - hours) > 1e-6 or steps >= before.horizon:
         return None
     return steps
 
