@@ -226,12 +226,16 @@ class Engine:
             dc = dc + np.take_along_axis(cs, end, axis=1) - cs[:, :H]
         return dc
 
+    def charge_prices(self) -> np.ndarray:
+        """lam on the chargeable stations (rows of `st_ch`), shape (stations, H)."""
+        return self.lam[self.ch_to_all] if self.st_ch.size else np.zeros((0, self.H))
+
     # ------------------------------------------------------------------ backward DP
     def backward(self) -> None:
         """Value tensors of every block under the current multipliers."""
         f = self.dtype
         dc = self.drive_costs(self.mu)[self.perm].astype(f)
-        lam_ch = self.lam[self.ch_to_all] if self.st_ch.size else np.zeros((0, self.H))
+        lam_ch = self.charge_prices()
         for b, blk in enumerate(self.blocks):
             self._backward_block(blk, self.pi[b].astype(f), dc, (blk.cc + lam_ch[:, :, None]).astype(f))
 
@@ -278,7 +282,7 @@ class Engine:
         keeps its increment). Used for small re-plans, where waiting must be priced per path."""
         f = self.dtype
         dc = self.drive_costs(self.mu)[self.perm].astype(f)
-        lam_ch = self.lam[self.ch_to_all] if self.st_ch.size else np.zeros((0, self.H))
+        lam_ch = self.charge_prices()
         out = []
         for blk in self.blocks:
             chc = (blk.cc + lam_ch[:, :, None]).astype(f)
@@ -400,7 +404,7 @@ class Engine:
         decisions: list[tuple[np.ndarray, ...]] = []
         dc_l = self.drive_costs(self.mu)  # Lagrangian (decisions)
         dc_r = self.drive_costs(None)  # real
-        lam_ch = self.lam[self.ch_to_all] if self.st_ch.size else np.zeros((0, H))
+        lam_ch = self.charge_prices()
         done[self.book_entries(np.arange(n), sep, dv)] = True
         if priority is None:
             priority = np.arange(n)

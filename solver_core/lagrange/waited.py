@@ -58,7 +58,7 @@ def walk_waited(sub: Engine, slices: list[np.ndarray], used: np.ndarray) -> np.n
     for s waited steps), charging only where `used[station row, k]` leaves a plug."""
     H, c = sub.H, 0
     dc = sub.drive_costs(sub.mu)
-    lam_ch = sub.lam[sub.ch_to_all] if sub.st_ch.size else np.zeros((0, H))
+    lam_ch = sub.charge_prices()
     blk = sub.blocks[0]
     node, level, k = int(sub.start_node[c]), int(sub.start_level[c]), int(sub.start_step[c])
     waited = int(sub.w0[c])

@@ -63,11 +63,10 @@ class WarmStart:
     lam: dict[str, np.ndarray] = field(default_factory=dict)
     pi: dict[tuple[object, str, int], float] = field(default_factory=dict)
     shift: int = 0
-    upper: float | None = None
     moves: dict[str, list[tuple[int, int, int]]] = field(default_factory=dict)
 
     def shifted(self, steps: int) -> WarmStart:
-        return WarmStart(self.mu, self.lam, self.pi, self.shift + steps, None, self.moves)
+        return WarmStart(self.mu, self.lam, self.pi, self.shift + steps, self.moves)
 
     def remaining_moves(self, car_id: str) -> list[tuple[int, int]] | None:
         """The car's moves [(kind, arg)] from the current step on, or None if it had no plan."""
@@ -103,7 +102,7 @@ def _apply_warm(eng: Engine, ws: WarmStart) -> None:
                 eng.pi[b][g] = p
 
 
-def _export_warm(eng: Engine, upper: float, sim: SimResult) -> WarmStart:
+def _export_warm(eng: Engine, sim: SimResult) -> WarmStart:
     net = eng.disc.network
     mu = {(e.tail, e.head): eng.mu[i].copy() for i, e in enumerate(net.edges)}
     lam = {net.nodes[n].id: eng.lam[r].copy() for r, n in enumerate(eng.st_all)}
@@ -117,7 +116,7 @@ def _export_warm(eng: Engine, upper: float, sim: SimResult) -> WarmStart:
     cuts = np.searchsorted(rows[:, 0], np.arange(eng.n_cars + 1))
     moves = {s.car.id: [(int(k), int(kd), int(a)) for k, kd, a in rows[cuts[c]: cuts[c + 1], 1:4]]
              for c, s in enumerate(eng.setups)}
-    return WarmStart(mu, lam, pi, 0, upper, moves)
+    return WarmStart(mu, lam, pi, 0, moves)
 
 
 @dataclass
@@ -126,9 +125,7 @@ class _Best:
     upper: float = np.inf
     lower: float = -np.inf
     iterations: int = 0
-    primal_runs: int = 0
     prices: tuple[np.ndarray, np.ndarray, list[np.ndarray]] | None = None  # (mu, lam, pi) of `lower`
-    history: list[tuple[float, float, float]] = field(default_factory=list)  # (seconds, lower, upper)
 
 
 def _init_prices_from(eng: Engine, sim: SimResult) -> None:
@@ -165,7 +162,6 @@ def _step(eng: Engine, br: SimResult, vs: np.ndarray, us: np.ndarray, wst: np.nd
 
 def _offer(best: _Best, sim: SimResult) -> None:
     """Keep `sim` if it is the cheapest plan so far."""
-    best.primal_runs += 1
     if sim.cost < best.upper:
         best.upper, best.sim = sim.cost, sim
 
@@ -201,7 +197,7 @@ def _take_step(eng: Engine, best: _Best, dual: _Dual) -> None:
     _step(eng, eng.simulate(capacity=False), vs, us, wst, best.upper - lower, dual.theta)
 
 
-def _dual_loop(eng: Engine, best: _Best, dual: _Dual, t0: float, deadline: float, target_gap: float,
+def _dual_loop(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_gap: float,
                max_iterations: int) -> None:
     """Price iterations, each a step from the last prices, a backward pass, the dual value (a bound)
     and now and then two capacity-aware primal simulations; until `target_gap`, until the next one
@@ -226,7 +222,6 @@ def _dual_loop(eng: Engine, best: _Best, dual: _Dual, t0: float, deadline: float
         best.iterations += 1
         dual.pending = (lower, improved, vs, us, wst)
         now = time.perf_counter()
-        best.history.append((now - t0, best.lower, best.upper))
         dual.per_iter = now - t if dual.per_iter == 0.0 else 0.5 * (dual.per_iter + now - t)
 
 
@@ -282,14 +277,14 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
 
     dual = _Dual(init_prices=warm_start is None)
     # a first bound at the starting prices (a warm start's are good: the search may stop at once)
-    _dual_loop(eng, best, dual, t0, deadline, target_gap, 1)
+    _dual_loop(eng, best, dual, deadline, target_gap, 1)
     # a first share of the search before the prices: a good plan makes a good Polyak target
     remaining = deadline - time.perf_counter()
     search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
     dual_end = deadline - (1.0 - FIRST_SEARCH_SHARE) * search_share * remaining
-    _dual_loop(eng, best, dual, t0, dual_end, target_gap, max_iterations)
+    _dual_loop(eng, best, dual, dual_end, target_gap, max_iterations)
     search(deadline, last=True)
-    _dual_loop(eng, best, dual, t0, deadline, target_gap, max_iterations)  # time the search left over
+    _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)  # time the search left over
     gap = _gap(best)
     notes.append(f"plan {best.upper - selfish_cost:+.2f} vs the selfish plan (cheapest sense); local search "
                  f"accepted {accepted} group re-plans, {lns_accepted} ruin-and-recreate moves")
@@ -314,7 +309,7 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
     if sched.objective is not None and abs(sched.objective - best.upper) > 1e-6 * max(1.0, abs(best.upper)):
         raise AssertionError(f"scalable: simulated cost {best.upper} != assembled cost {sched.objective}")
     sched.wall_seconds = time.perf_counter() - t0
-    return sched, _export_warm(eng, best.upper, best.sim)
+    return sched, _export_warm(eng, best.sim)
 
 
 def solve_scalable(problem: Problem, *, time_limit: float = 60.0, warm_start: WarmStart | None = None,

@@ -87,7 +87,7 @@ def play_fcfs(eng: Engine, plans: list[list[tuple[int, int]]], lone: Engine | No
     plans = [list(m) for m in plans]
     if lone is not None:
         lone_dc = lone.drive_costs(lone.mu)
-        lone_lam = lone.lam[lone.ch_to_all] if lone.st_ch.size else np.zeros((0, H))
+        lone_lam = lone.charge_prices()
     node = eng.start_node.tolist()
     level = eng.start_level.tolist()
     tnext = eng.start_step.tolist()
@@ -198,9 +198,10 @@ def selfish_plan(disc: Discretisation, setups: list[CarSetup], *, fastest: bool 
     """The engine (float64 values: exact ties, so the baseline is reproducible) and the realised
     decisions of the selfish baseline (only `decisions` of the result is filled): each car's lone
     fastest plan (`fastest`) or its lone cheapest one."""
-    eng = Engine(disc, setups, dtype=np.float64)
     if not fastest:
-        return eng, play_fcfs(eng, lone_moves(eng, congestion=eng.w_cong, waiting=eng.w_wait))
+        eng, selfish, _, _ = start_plans(disc, setups, {})
+        return eng, selfish
+    eng = Engine(disc, setups, dtype=np.float64)
     timed = TimeOnlyDiscretisation(disc.problem)
     lone = Engine(timed, [timed.cars[s.index] for s in setups], dtype=np.float64)
     return eng, play_fcfs(eng, lone_moves(lone, congestion=0.0, waiting=timed.ts_h))
