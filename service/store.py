@@ -251,9 +251,7 @@ class Store:
     def car(self, car_id: str) -> dict[str, Any]:
         """The view of one car; 404 when unknown or deleted."""
         with self.session() as s:
-            row = s.get(CarRow, car_id)
-            if row is None or row.status == "deleted":
-                raise ApiError(404, "car_not_found", f"no car {car_id!r}", field="car_id")
+            row = _live_car(s, car_id)
             _, clock = self.clock_state(s)
             return self._car_view(s, row, clock)
 
@@ -290,17 +288,13 @@ class Store:
     def delete_car(self, car_id: str) -> None:
         """Mark a car deleted; 404 when unknown."""
         with self.session.begin() as s:
-            row = s.get(CarRow, car_id)
-            if row is None or row.status == "deleted":
-                raise ApiError(404, "car_not_found", f"no car {car_id!r}", field="car_id")
+            row = _live_car(s, car_id)
             row.status = "deleted"
 
     def add_telemetry(self, car_id: str, state: CarState, payload: dict[str, Any]) -> int:
         """Record telemetry as the car's latest state; returns the current step."""
         with self.session.begin() as s:
-            row = s.get(CarRow, car_id)
-            if row is None or row.status == "deleted":
-                raise ApiError(404, "car_not_found", f"no car {car_id!r}", field="car_id")
+            row = _live_car(s, car_id)
             if row.status != "active":
                 raise ApiError(409, "car_not_active", f"car {car_id!r} is {row.status}", field="car_id")
             step, _ = self.clock_state(s)
@@ -317,18 +311,14 @@ class Store:
     def car_vehicle(self, car_id: str) -> tuple[Vehicle, CarRow]:
         """The car's Vehicle and row; 404 when unknown or deleted."""
         with self.session() as s:
-            row = s.get(CarRow, car_id)
-            if row is None or row.status == "deleted":
-                raise ApiError(404, "car_not_found", f"no car {car_id!r}", field="car_id")
+            row = _live_car(s, car_id)
             return Vehicle(**row.vehicle), row
 
     # --- plans --------------------------------------------------------------------------------------
     def car_plan(self, car_id: str) -> dict[str, Any]:
         """The car's latest plan view (or an awaiting-first-solve placeholder)."""
         with self.session() as s:
-            row = s.get(CarRow, car_id)
-            if row is None or row.status == "deleted":
-                raise ApiError(404, "car_not_found", f"no car {car_id!r}", field="car_id")
+            row = _live_car(s, car_id)
             plan = s.scalars(select(CarPlanRow).where(CarPlanRow.car_id == car_id)
                              .order_by(CarPlanRow.version.desc()).limit(1)).first()
             if plan is None:
@@ -536,3 +526,11 @@ def _state_row(car_id: str, step: int, st: CarState, waited: int, source: str) -
                        edge_tail=None if st.edge is None else st.edge[0],
                        edge_head=None if st.edge is None else st.edge[1], progress_km=st.progress_km,
                        energy_kwh=st.energy_kwh, waited_steps=waited, source=source)
+
+
+def _live_car(s: Session, car_id: str) -> CarRow:
+    """The car's row; 404 when unknown or deleted."""
+    row = s.get(CarRow, car_id)
+    if row is None or row.status == "deleted":
+        raise ApiError(404, "car_not_found", f"no car {car_id!r}", field="car_id")
+    return row

@@ -60,6 +60,7 @@ from pathlib import Path
 from typing import Literal
 
 from solver_core.errors import LoaderError, ModelError
+from solver_core.loaders.text import finite_number
 from solver_core.network import Edge, Network, Node, Station
 
 __all__ = [
@@ -217,16 +218,6 @@ def _cell(row: list[str], col: int) -> str:
     return row[col] if col < len(row) else ""
 
 
-def _float(text: str, where: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise LoaderError(where, f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise LoaderError(where, f"not a finite number: {text!r}")
-    return value
-
-
 def _count(text: str, where: str) -> int:
     try:
         value = int(text or "0")
@@ -276,7 +267,7 @@ def _read_links(path: Path, known: set[str], speed_kmh: float) -> list[Edge]:
                 raise LoaderError(f"{path}:{line}:{col}", f"unknown node {text!r}")
             ends.append(str(int(text)))
         tail, head = ends
-        length = _float(_cell(row, header[length_col]), f"{path}:{line}:{length_col}")
+        length = finite_number(_cell(row, header[length_col]), f"{path}:{line}:{length_col}")
         if length <= 0:
             raise LoaderError(f"{path}:{line}:{length_col}", f"must be > 0, got {length}")
         if tail == head:
@@ -305,7 +296,7 @@ def _read_od(path: Path, known: set[str]) -> dict[tuple[str, str], float]:
         if len(row) - 1 != len(dests):
             raise LoaderError(f"{path}:{line}", f"{len(row) - 1} values for {len(dests)} destinations")
         for i, (dest, text) in enumerate(zip(dests, row[1:], strict=True), start=2):
-            value = _float(text, f"{path}:{line}:column {i}")
+            value = finite_number(text, f"{path}:{line}:column {i}")
             if value < 0:
                 raise LoaderError(f"{path}:{line}:column {i}", f"negative flow {value}")
             if value > 0 and origin != dest:
@@ -329,8 +320,8 @@ def _read_sites(
         location = cell("Location")
         if not location:
             raise LoaderError(at["Location"], "empty location in a non-empty row")
-        lat = _float(cell("Latitude"), at["Latitude"])
-        lon = _float(cell("Longitude"), at["Longitude"])
+        lat = finite_number(cell("Latitude"), at["Latitude"])
+        lon = finite_number(cell("Longitude"), at["Longitude"])
         written = cell("Nearest Node")
         m = _NEAREST.match(written)
         if m is None:

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Literal
 
 from solver_core.errors import LoaderError, ModelError
+from solver_core.loaders.text import finite_number
 from solver_core.network import Edge, Network, Node, Station
 
 __all__ = ["LENGTH_UNITS_KM", "TIME_UNITS_H", "load_tntp"]
@@ -40,17 +41,6 @@ LengthUnit = Literal["mile", "km", "ft", "m"]
 TimeUnit = Literal["min", "h"]
 
 _COLUMNS = ("init_node", "term_node", "capacity", "length", "free_flow_time", "b", "power", "speed")
-
-
-def _number(text: str, where: str) -> float:
-    """A finite float from `text`, else a LoaderError located at `where`."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise LoaderError(where, f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise LoaderError(where, f"not a finite number: {text!r}")
-    return value
 
 
 def _node_id(text: str, where: str, n_nodes: int) -> str:
@@ -101,8 +91,8 @@ def _read_nodes(node_path: Path, n_nodes: int) -> dict[str, tuple[float, float]]
         if not 1 <= int(parts[0]) <= n_nodes:
             unknown += 1
             continue
-        x = _number(parts[1], f"{node_path}:{lineno}:X")
-        y = _number(parts[2], f"{node_path}:{lineno}:Y")
+        x = finite_number(parts[1], f"{node_path}:{lineno}:X")
+        y = finite_number(parts[2], f"{node_path}:{lineno}:Y")
         coords.setdefault(str(int(parts[0])), (y, x))
     if unknown:
         log.warning("%s: ignored %d rows for nodes outside 1..%d", node_path, unknown, n_nodes)
@@ -177,7 +167,7 @@ def load_tntp(
         at = {col: f"{path}:{lineno}:{col}" for col in _COLUMNS}
         tail = _node_id(parts[0], at["init_node"], n_nodes)
         head = _node_id(parts[1], at["term_node"], n_nodes)
-        vals = {col: _number(parts[k], at[col]) for k, col in enumerate(_COLUMNS) if 2 <= k < len(parts)}
+        vals = {col: finite_number(parts[k], at[col]) for k, col in enumerate(_COLUMNS) if 2 <= k < len(parts)}
         length, fft = vals["length"], vals["free_flow_time"]
         for col in ("length", "free_flow_time", "speed"):
             if vals.get(col, 0.0) < 0:
