@@ -50,25 +50,32 @@ def path_from_flow(graph: CarGraph, x: np.ndarray) -> CarPath:
     return CarPath(graph, np.array(arcs, dtype=np.int64))
 
 
-def edge_step_counts(disc: Discretisation, paths: list[CarPath]) -> np.ndarray:
-    """Cars on each edge during each step, shape (edges, H)."""
-    v = np.zeros((len(disc.network.edges), disc.horizon), dtype=np.int64)
+def _arcs_of_kind(paths: list[CarPath], kind: ArcKind) -> tuple[np.ndarray, ...]:
+    """(edge, node, k, steps) of every arc of `kind` on the paths, concatenated."""
+    cols: list[list[np.ndarray]] = [[], [], [], []]
     for p in paths:
         g = p.graph
-        for a in p.arcs:
-            if g.kind[a] == ArcKind.DRIVE:
-                v[g.edge[a], g.k[a]: g.k[a] + g.steps[a]] += 1
-    return v
+        a = p.arcs[g.kind[p.arcs] == kind]
+        for col, values in zip(cols, (g.edge[a], g.node[a], g.k[a], g.steps[a]), strict=True):
+            col.append(values)
+    return tuple(np.concatenate(c).astype(np.int64) if c else np.zeros(0, dtype=np.int64) for c in cols)
+
+
+def edge_step_counts(disc: Discretisation, paths: list[CarPath]) -> np.ndarray:
+    """Cars on each edge during each step, shape (edges, H)."""
+    H = disc.horizon
+    e, _, k, steps = _arcs_of_kind(paths, ArcKind.DRIVE)
+    dv = np.zeros((len(disc.network.edges), H + 1), dtype=np.int64)
+    np.add.at(dv, (e, k), 1)
+    np.add.at(dv, (e, np.minimum(k + steps, H)), -1)
+    return np.cumsum(dv, axis=1)[:, :H]
 
 
 def station_step_counts(disc: Discretisation, paths: list[CarPath]) -> np.ndarray:
     """Cars charging at each node during each step, shape (nodes, H)."""
     u = np.zeros((len(disc.network.nodes), disc.horizon), dtype=np.int64)
-    for p in paths:
-        g = p.graph
-        for a in p.arcs:
-            if g.kind[a] == ArcKind.CHARGE:
-                u[g.node[a], g.k[a]] += 1
+    _, n, k, _ = _arcs_of_kind(paths, ArcKind.CHARGE)
+    np.add.at(u, (n, k), 1)
     return u
 
 
