@@ -43,8 +43,9 @@ FIRST_SEARCH_SHARE = 0.5
 SEARCH_BATCH = 8
 #: Capacity-aware primal simulations run every this many price iterations (the search does better).
 PRIMAL_EVERY = 4
-#: Seconds per car reserved for assembling the schedule after the search (measured about 0.9 ms per car
-#: on the Irish network: timelines, routes, slots and the cost recount of `assemble_schedule`).
+#: Seconds per car reserved for assembling the schedule after the search (measured 0.47 ms per car on
+#: the Irish network at 1000 and 4000 cars: timelines, routes, slots and the cost recount of
+#: `assemble_schedule`; the rest is margin for a slower or busier machine).
 FINISH_S_PER_CAR = 1.2e-3
 
 
