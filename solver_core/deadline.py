@@ -6,6 +6,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import sys
 import time
 import traceback
 from collections.abc import Callable
@@ -18,12 +19,22 @@ class DeadlineExceeded(RuntimeError):
     """The child did not answer within its wall-clock limit and was killed."""
 
 
+def _fresh_highs_threads() -> None:
+    """HiGHS keeps a global thread pool; a fork copies its state but not its threads, so a parent that
+    has run HiGHS (the scalable solver's column generation) leaves the child a pool that fails every
+    solve. The child starts a pool of its own."""
+    highspy = sys.modules.get("highspy")
+    if highspy is not None:
+        highspy.Highs.resetGlobalScheduler(True)
+
+
 def _child(conn: Any, fn: Callable[[], Any]) -> None:
     # Solver libraries print banners on stdout (HiGHS does in its constructor); the child's
     # answer goes through the pipe, so its stdout is silenced to keep the parent's output clean.
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)
     try:
+        _fresh_highs_threads()
         conn.send(("ok", fn()))
     except BaseException as exc:
         conn.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))

@@ -319,6 +319,22 @@ class Engine:
 
     def sub_values(self) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
         """Sum of the copy-variable sub-problem minima, and their minimisers v*, U*, W*."""
+        total, vs, us = self.coupling_minima()
+        # waiting
+        pic = np.empty(self.n_cars)
+        for b in range(len(self.blocks)):
+            cs = self._cars_of_block[b]
+            pic[cs] = self.pi[b][self.group_of[cs]]
+        if self.w_wait > 0:
+            wst = np.clip(np.ceil((pic / self.w_wait - 2 * self.w0 - 1) / 2 - 1e-12), 0, self.H)
+            fw = self.w_wait * ((self.w0 + wst) ** 2 - self.w0**2) - pic * wst
+            total += float(fw.sum())
+        else:
+            wst = np.zeros(self.n_cars)
+        return total, vs, us, wst
+
+    def coupling_minima(self) -> tuple[float, np.ndarray, np.ndarray]:
+        """Sum of the congestion and station copy sub-problem minima at (mu, lam), and v*, U*."""
         total = 0.0
         # congestion
         if self.w_cong > 0:
@@ -337,18 +353,7 @@ class Engine:
             total += float(np.take_along_axis(f, us[:, :, None], axis=2).sum())
         else:
             us = np.zeros((0, self.H), dtype=np.int64)
-        # waiting
-        pic = np.empty(self.n_cars)
-        for b in range(len(self.blocks)):
-            cs = self._cars_of_block[b]
-            pic[cs] = self.pi[b][self.group_of[cs]]
-        if self.w_wait > 0:
-            wst = np.clip(np.ceil((pic / self.w_wait - 2 * self.w0 - 1) / 2 - 1e-12), 0, self.H)
-            fw = self.w_wait * ((self.w0 + wst) ** 2 - self.w0**2) - pic * wst
-            total += float(fw.sum())
-        else:
-            wst = np.zeros(self.n_cars)
-        return total, vs, us, wst
+        return total, vs, us
 
     # ------------------------------------------------------------------ forward simulation
     def terminal_values(self, cars: np.ndarray, nodes: np.ndarray, levels: np.ndarray) -> np.ndarray:

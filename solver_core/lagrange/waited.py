@@ -53,13 +53,15 @@ def best_move(eng: Engine, c: int, k: int, node: int, level: int, here: np.ndarr
     return best
 
 
-def walk_waited(sub: Engine, slices: list[np.ndarray], used: np.ndarray) -> np.ndarray:
-    """Decision rows of the sub-engine's only car along its waited-steps value tensors (`slices[s]`
-    for s waited steps), charging only where `used[station row, k]` leaves a plug."""
-    H, c = sub.H, 0
-    dc = sub.drive_costs(sub.mu)
-    lam_ch = sub.charge_prices()
-    blk = sub.blocks[0]
+def walk_waited(sub: Engine, c: int, slices: list[np.ndarray], used: np.ndarray | None,
+                dc: np.ndarray | None = None, lam_ch: np.ndarray | None = None) -> np.ndarray:
+    """Decision rows of car c along the waited-steps value tensors of its block (`slices[s]` for s
+    waited steps), charging only where `used[station row, k]` leaves a plug (anywhere: None);
+    `dc` and `lam_ch` are the engine's priced drive and charge costs when already at hand."""
+    H = sub.H
+    dc = sub.drive_costs(sub.mu) if dc is None else dc
+    lam_ch = sub.charge_prices() if lam_ch is None else lam_ch
+    blk = sub.blocks[sub.block_of[c]]
     node, level, k = int(sub.start_node[c]), int(sub.start_level[c]), int(sub.start_step[c])
     waited = int(sub.w0[c])
     cap = len(slices) - 1
@@ -81,7 +83,8 @@ def walk_waited(sub: Engine, slices: list[np.ndarray], used: np.ndarray) -> np.n
             waited += 1
             k += 1
         elif kind == K_CHARGE:
-            used[sub.st_row[node], k] += 1
+            if used is not None:
+                used[sub.st_row[node], k] += 1
             level += arg
             k += 1
         else:
@@ -104,7 +107,7 @@ def _reinsert(eng: Engine, cur: SimResult, rows: np.ndarray, order: np.ndarray,
         car = np.array([c])
         sub = Engine(eng.disc, [eng.setups[c]])
         set_marginal_prices(eng, sub, others)
-        new_rows = walk_waited(sub, sub.backward_waited(cap)[0], others.U.copy())
+        new_rows = walk_waited(sub, 0, sub.backward_waited(cap)[0], others.U.copy())
         new_rows[:, 0] = c
         others = combined(eng, others, evaluate(eng, new_rows, car))
         kept.append(new_rows)

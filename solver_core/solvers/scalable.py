@@ -26,6 +26,7 @@ import numpy as np
 
 from solver_core.discretise import Discretisation
 from solver_core.lagrange.assemble import car_paths
+from solver_core.lagrange.colgen import refine_bound, waited_bound
 from solver_core.lagrange.core import K_CHARGE, K_DRIVE, K_WAIT, VALUE_RTOL, Engine, SimResult
 from solver_core.lagrange.improve import evaluate, improve, plan_rows
 from solver_core.lagrange.waited import ruin_recreate
@@ -41,6 +42,12 @@ SEARCH_SHARE = 0.6
 FIRST_SEARCH_SHARE = 0.5
 #: Cars re-planned together by the local search (smaller: better plans, more passes).
 SEARCH_BATCH = 8
+#: Part of the price share given to a bound with waiting priced per plan after the price iterations
+#: (column generation, `lagrange.colgen`, or where that does not fit one waited-steps DP).
+COLGEN_SHARE = 0.5
+#: Waited steps the column generation's pricing DP tracks exactly (its cost grows with it; 4 gave the
+#: bound of 8 on Irish 100 cars).
+COLGEN_WAIT_CAP = 4
 #: Capacity-aware primal simulations run every this many price iterations (the search does better).
 PRIMAL_EVERY = 4
 #: Seconds per car reserved for assembling the schedule after the search (measured 0.47 ms per car on
@@ -181,6 +188,7 @@ class _Dual:
     theta: float = 1.0
     stall: int = 0
     per_iter: float = 0.0
+    per_backward: float = 0.0  # of the backward pass alone
     pending: tuple[float, bool, np.ndarray, np.ndarray, np.ndarray] | None = None  # lower, improved, v*, U*, W*
 
 
@@ -209,7 +217,10 @@ def _dual_loop(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_ga
             return
         if dual.pending is not None:
             _take_step(eng, best, dual)
+        tb = time.perf_counter()
         eng.backward()
+        tb = time.perf_counter() - tb
+        dual.per_backward = tb if dual.per_backward == 0.0 else 0.5 * (dual.per_backward + tb)
         sub, vs, us, wst = eng.sub_values()
         cv = eng.car_values()
         lower = float(cv.sum() - VALUE_RTOL * np.abs(cv).sum()) + sub  # float32 values: rounding margin
@@ -224,6 +235,39 @@ def _dual_loop(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_ga
         dual.pending = (lower, improved, vs, us, wst)
         now = time.perf_counter()
         dual.per_iter = now - t if dual.per_iter == 0.0 else 0.5 * (dual.per_iter + now - t)
+
+
+def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish_rows: np.ndarray, dual_end: float,
+                      window: float, target_gap: float, max_iterations: int, notes: list[str]) -> None:
+    """The price iterations until `dual_end`, the last `window` seconds of them given to a stronger
+    bound with waiting priced per plan: column generation where two of its iterations fit, else one
+    waited-steps DP at the best prices where that fits, else nothing (the price iterations go on)."""
+    waited_cost = 1.2 * (COLGEN_WAIT_CAP + 1) * dual.per_backward  # cap + 1 backward passes and copies
+    colgen_cost = waited_cost + 2 * dual.per_iter  # and the master LP, the columns and the walks
+    mode = "colgen" if 2 * colgen_cost <= window else "waited" if waited_cost <= window else ""
+    _dual_loop(eng, best, dual, dual_end - (window if mode else 0.0), target_gap, max_iterations)
+    if not mode or _gap(best) <= target_gap or best.sim is None or best.prices is None:
+        return
+    center = (best.prices[0].copy(), best.prices[1].copy())
+    if mode == "colgen":
+        cg = refine_bound(eng, [plan_rows(best.sim), selfish_rows], center, dual_end, cap=COLGEN_WAIT_CAP,
+                          first_estimate=colgen_cost)
+        lower, prices = cg.lower, cg.prices
+        if cg.iterations:
+            notes.append(f"column generation: {cg.iterations} iterations, {cg.columns} plans, bound {lower:.2f} "
+                         f"(price iterations {best.lower:.2f})" + (", converged" if cg.converged else ""))
+    else:
+        eng.mu, eng.lam = center
+        lower = waited_bound(eng, COLGEN_WAIT_CAP)[0]
+        prices = center
+        notes.append(f"waiting priced per path at the best prices: bound {lower:.2f} (price iterations "
+                     f"{best.lower:.2f})")
+    if prices is not None and lower > best.lower:
+        best.lower = lower
+        best.prices = (prices[0].copy(), prices[1].copy(), [p.copy() for p in eng.pi])
+    # the price iterations go on from the best prices (the engine's value tensors are the DP's)
+    eng.mu, eng.lam = best.prices[0].copy(), best.prices[1].copy()
+    dual.pending = None
 
 
 def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_start: WarmStart | None = None,
@@ -283,7 +327,8 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
     remaining = deadline - time.perf_counter()
     search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
     dual_end = deadline - (1.0 - FIRST_SEARCH_SHARE) * search_share * remaining
-    _dual_loop(eng, best, dual, dual_end, target_gap, max_iterations)
+    _bound_refinement(eng, best, dual, plan_rows(selfish), dual_end, COLGEN_SHARE * (1.0 - search_share) * remaining,
+                      target_gap, max_iterations, notes)
     search(deadline, last=True)
     _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)  # time the search left over
     gap = _gap(best)

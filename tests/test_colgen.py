@@ -1,0 +1,113 @@
+"""Column generation bound: below the exact optimum, equal to its master LP at convergence (LP
+duality), and at least the price iterations' bound at the same prices (waiting priced per plan)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from solver_core.discretise import Discretisation
+from solver_core.lagrange.colgen import Master, columns_of, refine_bound, waited_bound
+from solver_core.lagrange.core import VALUE_RTOL, Engine
+from solver_core.lagrange.improve import evaluate, plan_rows
+from solver_core.problem import Car, CarState, Position, Problem
+from solver_core.scenarios import sioux_falls
+from solver_core.solvers.common import split_cars
+from solver_core.solvers.registry import solve
+from solver_core.solvers.selfish import selfish_plan
+from tests.builders import at_node, line_network, problem
+
+
+def _engine(p: Problem) -> tuple[Engine, np.ndarray]:
+    disc = Discretisation(p)
+    setups, _ = split_cars(disc)
+    eng = Engine(disc, setups)
+    return eng, plan_rows(selfish_plan(disc, setups)[1])
+
+
+def _price_bound(eng: Engine) -> float:
+    """The price iterations' bound (waiting by a shared price per group) at the engine's prices."""
+    eng.backward()
+    cv = eng.car_values()
+    return float(cv.sum() - VALUE_RTOL * np.abs(cv).sum()) + eng.sub_values()[0]
+
+
+def _tight() -> Problem:
+    return problem(line_network((1, 0, 0), length_km=60.0), [at_node(f"c{i}", "n0", "n2", 12.0) for i in range(3)],
+                   horizon=30)
+
+
+def test_columns_match_each_cars_own_evaluation() -> None:
+    """The vectorised columns (edge cells with counts, station cells, true cost with waiting) equal
+    what pricing each car alone gives, also for cars part-way along an edge and cars that waited."""
+    net = line_network((1, 0, 1, 0), length_km=60.0)
+    cars = [at_node(f"c{i}", "n0", "n3", 12.0, waited_steps=i) for i in range(3)]
+    cars += [Car("e1", "n3", CarState(Position.ON_EDGE, 30.0, edge=("n0", "n1"), progress_km=20.0)),
+             Car("e2", "n2", CarState(Position.ON_EDGE, 20.0, edge=("n1", "n2"), progress_km=5.0), waited_steps=4)]
+    eng, rows = _engine(problem(net, cars, horizon=30))
+    assert eng.n_cars == 5 and (eng.entry_edge >= 0).sum() == 2
+    cols = columns_of(eng, rows)
+    assert [c.car for c in cols] == list(range(eng.n_cars))
+    for col in cols:
+        mine = evaluate(eng, rows[rows[:, 0] == col.car], np.array([col.car]))
+        v = mine.v.ravel()
+        assert np.array_equal(col.edge_cells, np.flatnonzero(v > 0))
+        assert np.array_equal(col.edge_counts, v[col.edge_cells])
+        assert np.array_equal(col.station_cells, np.flatnonzero(mine.U.ravel() > 0))
+        w0, W = int(eng.w0[col.car]), int(mine.W[col.car])
+        assert col.cost == pytest.approx(float(mine.sep[col.car]) + eng.w_wait * ((w0 + W) ** 2 - w0**2))
+    # all columns together give the plan's aggregate cost (congestion and stations from their cells)
+    v = np.zeros(eng.E * eng.H)
+    u = np.zeros(eng.st_all.size * eng.H)
+    for col in cols:
+        v[col.edge_cells] += col.edge_counts
+        u[col.station_cells] += 1
+    total = sum(c.cost for c in cols) + eng.w_cong * float((v**2).sum())
+    total += eng.C * float(np.abs(u.reshape(-1, eng.H) - eng.rho * eng.S_all[:, None]).sum())
+    assert total == pytest.approx(evaluate(eng, rows, np.arange(eng.n_cars)).cost)
+
+
+def test_master_prices_each_plan_at_its_true_cost() -> None:
+    # the master holding only the selfish plan: its LP value is that plan's aggregate cost
+    eng, rows = _engine(_tight())
+    m = Master(eng)
+    assert m.add(columns_of(eng, rows)) == eng.n_cars
+    assert m.add(columns_of(eng, rows)) == 0  # the same plans again are not new columns
+    sol = m.solve(30.0)
+    assert sol is not None
+    assert sol[0] == pytest.approx(evaluate(eng, rows, np.arange(eng.n_cars)).cost, rel=1e-9)
+
+
+@pytest.mark.parametrize("make", [_tight, lambda: sioux_falls(5, seed=3, horizon=24)])
+def test_converged_bound_is_the_master_lp_and_below_the_optimum(data_dir, make) -> None:  # type: ignore[no-untyped-def]
+    p = make()
+    ex = solve(p, "exact", time_limit=120)
+    assert ex.status.termination.value == "optimal" and ex.objective is not None
+    eng, rows = _engine(p)
+    start = evaluate(eng, rows, np.arange(eng.n_cars))
+    center = (eng.mu.copy(), eng.lam.copy())
+    price_bound = _price_bound(eng)
+    # cap = H: waiting is exact on every plan, so the bound at the start prices is at least theirs
+    at_center = waited_bound(eng, eng.H)[0]
+    assert at_center >= price_bound - 1e-6 * abs(price_bound)
+    cg = refine_bound(eng, [rows], center, time.perf_counter() + 60, cap=eng.H)
+    assert cg.converged
+    assert cg.lower >= at_center - 1e-9
+    assert cg.lower <= ex.objective + 1e-6 * abs(ex.objective)
+    assert cg.lp_value <= start.cost + 1e-6  # the master holds the start plan
+    assert cg.lower == pytest.approx(cg.lp_value, rel=5 * VALUE_RTOL)  # LP duality: no cheaper plan left
+    assert cg.lp_value <= ex.objective + 1e-6 * abs(ex.objective)  # a relaxation of the exact model
+
+
+def test_solver_reports_the_column_generation_bound(data_dir) -> None:  # type: ignore[no-untyped-def]
+    from solver_core.solvers.scalable import solve_scalable
+
+    p = sioux_falls(60, seed=1, chargers=1, station_fraction=0.1, departure_window_min=15, energy_min=0.15,
+                    energy_max=0.35)
+    s = solve_scalable(p, time_limit=8, target_gap=1e-4)
+    note = next(n for n in s.notes if n.startswith("column generation"))
+    price = float(note.split("price iterations ")[1].rstrip(")").split(")")[0])
+    assert s.bound is not None and s.objective is not None
+    assert s.bound >= price - 1e-9 and s.bound <= s.objective
