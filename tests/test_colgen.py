@@ -48,7 +48,7 @@ def test_columns_match_each_cars_own_evaluation() -> None:
              Car("e2", "n2", CarState(Position.ON_EDGE, 20.0, edge=("n1", "n2"), progress_km=5.0), waited_steps=4)]
     eng, rows = _engine(problem(net, cars, horizon=30))
     assert eng.n_cars == 5 and (eng.entry_edge >= 0).sum() == 2
-    cols = columns_of(eng, rows)
+    cols = columns_of(eng, rows, np.arange(eng.n_cars))
     assert [c.car for c in cols] == list(range(eng.n_cars))
     for col in cols:
         mine = evaluate(eng, rows[rows[:, 0] == col.car], np.array([col.car]))
@@ -73,8 +73,8 @@ def test_master_prices_each_plan_at_its_true_cost() -> None:
     # the master holding only the selfish plan: its LP value is that plan's aggregate cost
     eng, rows = _engine(_tight())
     m = Master(eng)
-    assert m.add(columns_of(eng, rows)) == eng.n_cars
-    assert m.add(columns_of(eng, rows)) == 0  # the same plans again are not new columns
+    assert m.add(columns_of(eng, rows, np.arange(eng.n_cars))) == eng.n_cars
+    assert m.add(columns_of(eng, rows, np.arange(eng.n_cars))) == 0  # the same plans again are not new columns
     sol = m.solve(30.0)
     assert sol is not None
     assert sol[0] == pytest.approx(evaluate(eng, rows, np.arange(eng.n_cars)).cost, rel=1e-9)
@@ -97,7 +97,9 @@ def test_converged_bound_is_the_master_lp_and_below_the_optimum(data_dir, make) 
     assert cg.lower >= at_center - 1e-9
     assert cg.lower <= ex.objective + 1e-6 * abs(ex.objective)
     assert cg.lp_value <= start.cost + 1e-6  # the master holds the start plan
-    assert cg.lower == pytest.approx(cg.lp_value, rel=5 * VALUE_RTOL)  # LP duality: no cheaper plan left
+    # LP duality: no cheaper plan left, so the bound at the master's duals is its value (or above it:
+    # the bound's station counts are integers, the master's are not)
+    assert cg.lower >= cg.lp_value - 5 * VALUE_RTOL * abs(cg.lp_value)
     assert cg.lp_value <= ex.objective + 1e-6 * abs(ex.objective)  # a relaxation of the exact model
 
 

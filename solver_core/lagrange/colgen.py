@@ -12,7 +12,8 @@ waited steps at w_wait*(2s+1), exact up to `cap` and an underestimate beyond, so
 
 is a valid lower bound at any prices (weak duality, as in `core`). Cars whose DP plan is cheaper
 than the master's price for them (negative reduced cost) add it as a column; the loop runs until no
-car has one (the master's value is then the bound) or the deadline.
+car has one (the bound is then at least the master's value: it counts U in integers, the master
+does not) or the deadline.
 """
 
 from __future__ import annotations
@@ -47,12 +48,14 @@ class Column:
     edge_cells: np.ndarray
     edge_counts: np.ndarray
     station_cells: np.ndarray
+    rows: np.ndarray  # its decision rows
 
 
-def columns_of(eng: Engine, rows: np.ndarray) -> list[Column]:
-    """One column per car that has decision rows in `rows` (a whole plan: `improve.plan_rows`)."""
+def columns_of(eng: Engine, rows: np.ndarray, cars: np.ndarray) -> list[Column]:
+    """One column per car of `cars` (sorted) from its decision rows in `rows` (a car with none spends
+    the horizon on its first edge)."""
     H, EH = eng.H, eng.E * eng.H
-    cars = np.unique(rows[:, 0])
+    rows = rows[np.argsort(rows[:, 0], kind="stable")]
     priced = evaluate(eng, rows, cars)  # separable cost and waiting per car
     car, k, kind, arg, node = rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4]
     # edge cells: each drive decision occupies its edge from k to min(k + tau, H) - 1, the forced rest
@@ -71,15 +74,15 @@ def columns_of(eng: Engine, rows: np.ndarray) -> list[Column]:
     st_car, st_cell = car[ch], eng.st_row[node[ch]] * H + k[ch]
     order = np.lexsort((st_cell, st_car))
     st_car, st_cell = st_car[order], st_cell[order]
-    e_cut = np.searchsorted(edge_car, np.append(cars, eng.n_cars))
-    s_cut = np.searchsorted(st_car, np.append(cars, eng.n_cars))
+    e_lo, e_hi = np.searchsorted(edge_car, cars), np.searchsorted(edge_car, cars, side="right")
+    s_lo, s_hi = np.searchsorted(st_car, cars), np.searchsorted(st_car, cars, side="right")
+    r_lo, r_hi = np.searchsorted(rows[:, 0], cars), np.searchsorted(rows[:, 0], cars, side="right")
     out = []
     for i, c in enumerate(cars.tolist()):
         w0, W = int(eng.w0[c]), int(priced.W[c])
         out.append(Column(car=c, cost=float(priced.sep[c]) + eng.w_wait * ((w0 + W) ** 2 - w0**2),
-                          edge_cells=edge_cell[e_cut[i]: e_cut[i + 1]],
-                          edge_counts=counts[e_cut[i]: e_cut[i + 1]].astype(float),
-                          station_cells=st_cell[s_cut[i]: s_cut[i + 1]]))
+                          edge_cells=edge_cell[e_lo[i]: e_hi[i]], edge_counts=counts[e_lo[i]: e_hi[i]].astype(float),
+                          station_cells=st_cell[s_lo[i]: s_hi[i]], rows=rows[r_lo[i]: r_hi[i]]))
     return out
 
 
@@ -130,6 +133,8 @@ class Master:
         self._car_cells: list[set[int]] = [set() for _ in range(n)]
         self._seen: set[tuple[int, float, bytes, bytes]] = set()
         self.n_columns = 0
+        self.columns: list[Column] = []  # the plans, in the order of their HiGHS columns `x_index`
+        self.x_index: list[int] = []
 
     def add(self, columns: list[Column]) -> int:
         """Add the columns not already held; returns how many were new."""
@@ -140,6 +145,7 @@ class Master:
             if key in self._seen:
                 continue
             self._seen.add(key)
+            self.columns.append(col)
             costs.append(col.cost)
             starts.append(nz)
             ind.append(np.concatenate([[col.car], self.r_edge + col.edge_cells, self.r_station + col.station_cells]))
@@ -151,6 +157,7 @@ class Master:
                     mine.add(x)
                     self.users[x] += 1
         if costs:
+            self.x_index.extend(range(self.h.getNumCol(), self.h.getNumCol() + len(costs)))
             self.h.addCols(len(costs), np.array(costs), np.zeros(len(costs)), np.full(len(costs), highspy.kHighsInf),
                            nz, np.array(starts, np.int32), np.concatenate(ind).astype(np.int32),
                            np.concatenate(val))
@@ -210,6 +217,25 @@ class Master:
         return self.h.getInfo().objective_function_value + self.constant, rd[: eng.n_cars], mu, lam
 
 
+    def best_integer(self, time_limit: float) -> np.ndarray | None:
+        """Decision rows of the cheapest choice of one held plan per car within capacity (the master
+        with integral plan weights, a MIP for HiGHS, on a copy), or None if none was found in time."""
+        h = _quiet_highs()
+        h.passModel(self.h.getModel())
+        idx = np.array(self.x_index, dtype=np.int32)
+        h.changeColsIntegrality(idx.size, idx, np.full(idx.size, highspy.HighsVarType.kInteger))
+        h.setOptionValue("time_limit", max(0.01, time_limit))
+        h.setOptionValue("mip_rel_gap", 1e-4)
+        h.run()
+        if h.getInfo().primal_solution_status != 2:  # kSolutionStatusFeasible
+            return None
+        x = np.asarray(h.getSolution().col_value)[idx]
+        chosen = np.flatnonzero(x > 0.5)
+        if chosen.size != self.eng.n_cars:
+            return None
+        return np.concatenate([self.columns[i].rows for i in chosen.tolist()])
+
+
 def waited_bound(eng: Engine, cap: int) -> tuple[float, np.ndarray, list[list[np.ndarray]]]:
     """The lower bound at the engine's (mu, lam) with every car's waiting priced by the waited-steps
     DP (exact up to `cap` waited steps), each car's DP value, and the DP's value tensors."""
@@ -234,19 +260,25 @@ class ColgenResult:
     columns: int
     lp_value: float  # last master LP value (the bound it converges to), nan if none solved
     converged: bool  # no car had a column of negative reduced cost at the master's own duals
+    plan: np.ndarray | None = None  # decision rows of the best integral choice of held plans, if found
 
 
 def refine_bound(eng: Engine, plans: list[np.ndarray], center: tuple[np.ndarray, np.ndarray], deadline: float, *,
-                 cap: int = 4, max_iterations: int = 1000, first_estimate: float = 0.0) -> ColgenResult:
+                 cap: int = 4, max_iterations: int = 1000, first_estimate: float = 0.0,
+                 integer_seconds: float = 0.0) -> ColgenResult:
     """Column generation from the plans `plans` (decision rows), with pricing smoothed towards the
     best prices so far (first `center`, e.g. the price iterations' best) until `deadline`. Leaves the
     engine's (mu, lam) at the returned prices when a bound was found (its value tensors are those of
     the DP, not of these prices). `first_estimate`: seconds the first iteration is expected to take
-    (none is started that would end past the deadline)."""
-    counts = np.max([evaluate(eng, rows, np.unique(rows[:, 0])).v for rows in plans], axis=0)
+    (none is started that would end past the deadline). The last `integer_seconds` go to the master
+    with integral plan weights (`Master.best_integer`): a plan within capacity from the held plans."""
+    integer_from = deadline - integer_seconds
+    plan_deadline = deadline
+    deadline = integer_from if integer_seconds > 0 else deadline
+    counts = np.max([evaluate(eng, rows, np.arange(eng.n_cars)).v for rows in plans], axis=0)
     master = Master(eng, counts)
     for rows in plans:
-        master.add(columns_of(eng, rows))
+        master.add(columns_of(eng, rows, np.arange(eng.n_cars)))
     best = ColgenResult(-np.inf, None, 0, master.n_columns, float("nan"), False)
     alpha = SMOOTHING
     per_iter = first_estimate
@@ -270,7 +302,7 @@ def refine_bound(eng: Engine, plans: list[np.ndarray], center: tuple[np.ndarray,
         neg = np.flatnonzero(values - sigma < -REDUCED_EPS)
         dc, lam_ch = eng.drive_costs(eng.mu), eng.charge_prices()
         new = [walk_waited(eng, int(c), slices[eng.block_of[c]], None, dc, lam_ch) for c in neg.tolist()]
-        added = master.add(columns_of(eng, np.concatenate(new))) if new else 0
+        added = master.add(columns_of(eng, np.concatenate(new), neg)) if new else 0
         best.iterations += 1
         if added == 0:
             if alpha == 0.0:
@@ -280,6 +312,8 @@ def refine_bound(eng: Engine, plans: list[np.ndarray], center: tuple[np.ndarray,
         now = time.perf_counter()
         per_iter = now - t if best.iterations == 1 else 0.5 * (per_iter + now - t)
     best.columns = master.n_columns
+    if integer_seconds > 0 and best.iterations:
+        best.plan = master.best_integer(plan_deadline - time.perf_counter())
     if best.prices is not None:
         eng.mu, eng.lam = best.prices
     return best

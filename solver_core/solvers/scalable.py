@@ -45,6 +45,8 @@ SEARCH_BATCH = 8
 #: Part of the price share given to a bound with waiting priced per plan after the price iterations
 #: (column generation, `lagrange.colgen`, or where that does not fit one waited-steps DP).
 COLGEN_SHARE = 0.5
+#: Part of the column generation's window given to choosing one generated plan per car (a MIP).
+INTEGER_SHARE = 0.3
 #: Waited steps the column generation's pricing DP tracks exactly (its cost grows with it; 4 gave the
 #: bound of 8 on Irish 100 cars).
 COLGEN_WAIT_CAP = 4
@@ -251,11 +253,16 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish_rows: np.nd
     center = (best.prices[0].copy(), best.prices[1].copy())
     if mode == "colgen":
         cg = refine_bound(eng, [plan_rows(best.sim), selfish_rows], center, dual_end, cap=COLGEN_WAIT_CAP,
-                          first_estimate=colgen_cost)
+                          first_estimate=colgen_cost, integer_seconds=INTEGER_SHARE * window)
         lower, prices = cg.lower, cg.prices
         if cg.iterations:
             notes.append(f"column generation: {cg.iterations} iterations, {cg.columns} plans, bound {lower:.2f} "
                          f"(price iterations {best.lower:.2f})" + (", converged" if cg.converged else ""))
+        if cg.plan is not None:
+            chosen = evaluate(eng, cg.plan, np.arange(eng.n_cars))
+            if (chosen.U - eng.S_all[:, None]).max(initial=0) <= 0:  # within capacity by construction
+                notes.append(f"best choice of the generated plans: {chosen.cost:.2f} (plan so far {best.upper:.2f})")
+                _offer(best, chosen)
     else:
         eng.mu, eng.lam = center
         lower = waited_bound(eng, COLGEN_WAIT_CAP)[0]
@@ -356,6 +363,18 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
         raise AssertionError(f"scalable: simulated cost {best.upper} != assembled cost {sched.objective}")
     sched.wall_seconds = time.perf_counter() - t0
     return sched, _export_warm(eng, best.sim)
+
+
+def engine_from_state(problem: Problem, state: WarmStart) -> tuple[Engine, np.ndarray]:
+    """The engine of `problem` at the prices of a solve's exported `state`, and that solve's plan (its
+    moves replayed) as decision rows: to go on from where the solve stopped (`bench/certify.py`)."""
+    disc = Discretisation(problem)
+    setups, _ = split_cars(disc)
+    keep = {c: m for c, s in enumerate(setups) if (m := state.remaining_moves(s.car.id)) is not None}
+    _, selfish, replayed, _ = start_plans(disc, setups, keep)
+    eng = Engine(disc, setups)
+    _apply_warm(eng, state)
+    return eng, plan_rows(replayed if replayed is not None else selfish)
 
 
 def solve_scalable(problem: Problem, *, time_limit: float = 60.0, warm_start: WarmStart | None = None,
