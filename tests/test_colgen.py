@@ -69,6 +69,23 @@ def test_columns_match_each_cars_own_evaluation() -> None:
     assert total == pytest.approx(evaluate(eng, rows, np.arange(eng.n_cars)).cost)
 
 
+def test_a_car_on_an_edge_past_the_horizon_has_a_column_without_decisions() -> None:
+    # 300 km at 100 km/h: the car is still on its first edge at the end of a one-hour horizon
+    net = line_network((0, 0), length_km=300.0)
+    cars = [Car("far", "n1", CarState(Position.ON_EDGE, 75.0, edge=("n0", "n1"), progress_km=10.0))]
+    eng, rows = _engine(problem(net, cars, horizon=12))
+    assert eng.n_cars == 1 and rows.shape[0] == 0
+    (col,) = columns_of(eng, rows, np.arange(1))
+    assert col.rows.shape[0] == 0 and col.station_cells.size == 0
+    assert np.array_equal(col.edge_cells, np.arange(eng.H))  # on edge 0 at every step
+    alone = evaluate(eng, rows, np.arange(1))
+    assert col.cost == pytest.approx(float(alone.sep[0]))  # the column's own cost: no congestion in it
+    m = Master(eng)
+    m.add([col])
+    sol = m.solve(10.0)
+    assert sol is not None and sol[0] == pytest.approx(evaluate(eng, rows, np.arange(1)).cost)
+
+
 def test_master_prices_each_plan_at_its_true_cost() -> None:
     # the master holding only the selfish plan: its LP value is that plan's aggregate cost
     eng, rows = _engine(_tight())

@@ -50,6 +50,8 @@ INTEGER_SHARE = 0.3
 #: Waited steps the column generation's pricing DP tracks exactly (its cost grows with it; 4 gave the
 #: bound of 8 on Irish 100 cars).
 COLGEN_WAIT_CAP = 4
+#: First Polyak step factor (halved after 3 iterations without a better bound).
+FIRST_STEP = 1.0
 #: Capacity-aware primal simulations run every this many price iterations (the search does better).
 PRIMAL_EVERY = 4
 #: Seconds per car reserved for assembling the schedule after the search (measured 0.47 ms per car on
@@ -243,11 +245,18 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish_rows: np.nd
                       window: float, target_gap: float, max_iterations: int, notes: list[str]) -> None:
     """The price iterations until `dual_end`, the last `window` seconds of them given to a stronger
     bound with waiting priced per plan: column generation where two of its iterations fit, else one
-    waited-steps DP at the best prices where that fits, else nothing (the price iterations go on)."""
+    waited-steps DP at the best prices where that fits (only its own time is taken from the price
+    iterations), else nothing."""
     waited_cost = 1.2 * (COLGEN_WAIT_CAP + 1) * dual.per_backward  # cap + 1 backward passes and copies
     colgen_cost = waited_cost + 2 * dual.per_iter  # and the master LP, the columns and the walks
     mode = "colgen" if 2 * colgen_cost <= window else "waited" if waited_cost <= window else ""
-    _dual_loop(eng, best, dual, dual_end - (window if mode else 0.0), target_gap, max_iterations)
+    reserve = window if mode == "colgen" else waited_cost if mode == "waited" else 0.0
+    first_lower = best.lower
+    _dual_loop(eng, best, dual, dual_end - reserve, target_gap, max_iterations)
+    if mode == "waited" and best.lower <= first_lower:
+        # still at the starting prices, where no car waits and pricing waiting per path gains nothing
+        _dual_loop(eng, best, dual, dual_end, target_gap, max_iterations)
+        return
     if not mode or _gap(best) <= target_gap or best.sim is None or best.prices is None:
         return
     center = (best.prices[0].copy(), best.prices[1].copy())
@@ -327,7 +336,7 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
             lns_accepted += n_acc
             _offer(best, searched)
 
-    dual = _Dual(init_prices=warm_start is None)
+    dual = _Dual(init_prices=warm_start is None, theta=FIRST_STEP)
     # a first bound at the starting prices (a warm start's are good: the search may stop at once)
     _dual_loop(eng, best, dual, deadline, target_gap, 1)
     # a first share of the search before the prices: a good plan makes a good Polyak target
