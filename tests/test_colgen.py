@@ -130,3 +130,14 @@ def test_solver_reports_the_column_generation_bound(data_dir) -> None:  # type: 
     price = float(note.split("price iterations ")[1].rstrip(")").split(")")[0])
     assert s.bound is not None and s.objective is not None
     assert s.bound >= price - 1e-9 and s.bound <= s.objective
+
+
+def test_exact_solves_in_a_forked_child_after_highs_ran_in_this_process() -> None:
+    """A fork copies HiGHS's thread-pool state but not its threads: without a fresh pool in the child,
+    the exact solver's child fails every solve once this process has run HiGHS (column generation)."""
+    eng, rows = _engine(_tight())
+    m = Master(eng)
+    m.add(columns_of(eng, rows, np.arange(eng.n_cars)))
+    assert m.solve(30.0) is not None  # HiGHS has run here
+    ex = solve(_tight(), "exact", time_limit=60)
+    assert ex.status.termination.value == "optimal"
