@@ -23,9 +23,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from solver_core.check import check_schedule  # noqa: E402
+from solver_core.lagrange.assemble import car_paths  # noqa: E402
 from solver_core.lagrange.colgen import refine_bound  # noqa: E402
 from solver_core.lagrange.improve import evaluate  # noqa: E402
+from solver_core.plan import assemble_schedule  # noqa: E402
 from solver_core.scenarios import SCENARIOS  # noqa: E402
+from solver_core.schedule import Status, TerminationCondition  # noqa: E402
+from solver_core.solvers.common import split_cars  # noqa: E402
 from solver_core.solvers.scalable import engine_from_state, solve_scalable_state  # noqa: E402
 
 
@@ -49,15 +53,22 @@ def main(argv: list[str] | None = None) -> int:
                       cap=args.wait_cap, integer_seconds=args.integer_seconds)
     wall = time.perf_counter() - t
     chosen = evaluate(eng, cg.plan, np.arange(eng.n_cars)) if cg.plan is not None else None
-    within = chosen is not None and (chosen.U - eng.S_all[:, None]).max(initial=0) <= 0
+    within = False
+    if chosen is not None:  # as a schedule, through the plan checker
+        _, unserved = split_cars(eng.disc)
+        s = assemble_schedule(eng.disc, car_paths(eng, chosen), unserved, solver="certify",
+                              status=Status(TerminationCondition.FEASIBLE, "best choice of generated plans"),
+                              objective=None, bound=cg.lower, wall_seconds=0.0, notes=[])
+        within = not check_schedule(p, s) and abs((s.objective or 0.0) - chosen.cost) <= 1e-6 * chosen.cost
     best_plan = min(sched.objective, chosen.cost if within and chosen is not None else np.inf)
     print(f"{args.network}, {eng.n_cars} cars served, seed {args.seed}")
     print(f"budgeted solve ({args.time_limit:g} s): plan {sched.objective:.2f}, bound {sched.bound:.2f}, "
           f"stated gap {sched.gap:.2%} (plan replayed: {replayed:.2f})")
     print(f"column generation ({wall:.0f} s, {cg.iterations} iterations, {cg.columns} plans, "
-          f"{'converged' if cg.converged else 'not converged'}): master LP {cg.lp_value:.2f}, bound {cg.lower:.2f}")
+          f"{'converged' if cg.converged else 'stalled: raise --wait-cap' if cg.stalled else 'not converged'}): "
+          f"master LP {cg.lp_value:.2f}, bound {cg.lower:.2f}")
     if chosen is not None:
-        print(f"best choice of the generated plans: {chosen.cost:.2f} (within capacity: {within})")
+        print(f"best choice of the generated plans: {chosen.cost:.2f} (passes the plan checker: {within})")
     print(f"gap of the budgeted plan against the long bound: {(sched.objective - cg.lower) / sched.objective:.2%}; "
           f"of the best plan found: {(best_plan - cg.lower) / best_plan:.2%}")
     return 0

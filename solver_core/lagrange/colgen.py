@@ -260,6 +260,7 @@ class ColgenResult:
     columns: int
     lp_value: float  # last master LP value (the bound it converges to), nan if none solved
     converged: bool  # no car had a column of negative reduced cost at the master's own duals
+    stalled: bool = False  # the pricing repeated held plans only (waiting beyond the cap): raise the cap
     plan: np.ndarray | None = None  # decision rows of the best integral choice of held plans, if found
 
 
@@ -299,14 +300,19 @@ def refine_bound(eng: Engine, plans: list[np.ndarray], center: tuple[np.ndarray,
         lower, values, slices = waited_bound(eng, cap)
         if lower > best.lower:
             best.lower, best.prices = lower, (eng.mu.copy(), eng.lam.copy())
-        neg = np.flatnonzero(values - sigma < -REDUCED_EPS)
+        neg = np.flatnonzero(values - sigma < -(REDUCED_EPS + VALUE_RTOL * np.abs(values)))  # float32 values
         dc, lam_ch = eng.drive_costs(eng.mu), eng.charge_prices()
         new = [walk_waited(eng, int(c), slices[eng.block_of[c]], None, dc, lam_ch) for c in neg.tolist()]
         added = master.add(columns_of(eng, np.concatenate(new), neg)) if new else 0
         best.iterations += 1
+        if alpha == 0.0 and neg.size == 0:
+            best.converged = True  # at the master's own duals no car has a cheaper plan
+            break
         if added == 0:
             if alpha == 0.0:
-                best.converged = True  # at the master's own duals no car has a cheaper plan
+                # the DP finds only plans the master holds, at a lower price than their true one: waits
+                # beyond `cap` are underestimated, and the bound stays below the master's value
+                best.stalled = True
                 break
             alpha = 0.0  # mispricing at the smoothed prices: try the master's duals themselves
         now = time.perf_counter()
