@@ -141,3 +141,18 @@ def test_exact_solves_in_a_forked_child_after_highs_ran_in_this_process() -> Non
     assert m.solve(30.0) is not None  # HiGHS has run here
     ex = solve(_tight(), "exact", time_limit=60)
     assert ex.status.termination.value == "optimal"
+
+
+def test_best_choice_of_generated_plans_is_within_capacity_and_between_bound_and_start(data_dir) -> None:  # type: ignore[no-untyped-def]
+    p = sioux_falls(60, seed=1, chargers=1, station_fraction=0.1, departure_window_min=15, energy_min=0.15,
+                    energy_max=0.35)
+    eng, rows = _engine(p)
+    start = evaluate(eng, rows, np.arange(eng.n_cars))
+    eng.backward()
+    cg = refine_bound(eng, [rows], (eng.mu.copy(), eng.lam.copy()), time.perf_counter() + 20, cap=8,
+                      integer_seconds=5)
+    assert cg.iterations >= 1 and cg.plan is not None
+    chosen = evaluate(eng, cg.plan, np.arange(eng.n_cars))
+    assert sorted(np.unique(cg.plan[:, 0]).tolist()) == list(range(eng.n_cars))  # one plan per car
+    assert (chosen.U - eng.S_all[:, None]).max() <= 0  # capacity
+    assert cg.lower <= chosen.cost + 1e-6 <= start.cost + 2e-6  # the start plan is one of the choices
