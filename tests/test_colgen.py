@@ -30,8 +30,7 @@ def _engine(p: Problem) -> tuple[Engine, np.ndarray]:
 def _price_bound(eng: Engine) -> float:
     """The price iterations' bound (waiting by a shared price per group) at the engine's prices."""
     eng.backward()
-    cv = eng.car_values()
-    return float(cv.sum() - VALUE_RTOL * np.abs(cv).sum()) + eng.sub_values()[0]
+    return eng.lower_bound(eng.car_values(), eng.sub_values()[0])
 
 
 def _tight() -> Problem:
@@ -127,9 +126,13 @@ def test_solver_reports_the_column_generation_bound(data_dir) -> None:  # type: 
                     energy_max=0.35)
     s = solve_scalable(p, time_limit=8, target_gap=1e-4)
     note = next(n for n in s.notes if n.startswith("column generation"))
-    price = float(note.split("price iterations ")[1].rstrip(")").split(")")[0])
-    assert s.bound is not None and s.objective is not None
-    assert s.bound >= price - 1e-9 and s.bound <= s.objective
+    colgen = float(note.split(" bound ")[1].split(" ")[0])
+    price = float(note.split("price iterations ")[1].split(")")[0])
+    assert s.bound is not None and s.objective is not None and s.bound <= s.objective
+    # on this congested case it lifts the bound (measured 805.6-806.4 against 802.6) and that is the
+    # bound the schedule states
+    assert colgen > price + 1.0
+    assert s.bound == pytest.approx(colgen, abs=0.01)
 
 
 def test_exact_solves_in_a_forked_child_after_highs_ran_in_this_process() -> None:

@@ -132,7 +132,6 @@ class Master:
         self.over = np.full(E * H, -1, dtype=np.int64)  # HiGHS column of each cell's overflow
         self._car_cells: list[set[int]] = [set() for _ in range(n)]
         self._seen: set[tuple[int, float, bytes, bytes]] = set()
-        self.n_columns = 0
         self.columns: list[Column] = []  # the plans, in the order of their HiGHS columns `x_index`
         self.x_index: list[int] = []
 
@@ -161,7 +160,6 @@ class Master:
             self.h.addCols(len(costs), np.array(costs), np.zeros(len(costs)), np.full(len(costs), highspy.kHighsInf),
                            nz, np.array(starts, np.int32), np.concatenate(ind).astype(np.int32),
                            np.concatenate(val))
-            self.n_columns += len(costs)
         self._add_segments()
         return len(costs)
 
@@ -216,7 +214,6 @@ class Master:
         lam = -rd[self.r_station:].reshape(eng.st_all.size, eng.H)
         return self.h.getInfo().objective_function_value + self.constant, rd[: eng.n_cars], mu, lam
 
-
     def best_integer(self, time_limit: float) -> np.ndarray | None:
         """Decision rows of the cheapest choice of one held plan per car within capacity (the master
         with integral plan weights, a MIP for HiGHS, on a copy), or None if none was found in time."""
@@ -227,7 +224,7 @@ class Master:
         h.setOptionValue("time_limit", max(0.01, time_limit))
         h.setOptionValue("mip_rel_gap", 1e-4)
         h.run()
-        if h.getInfo().primal_solution_status != 2:  # kSolutionStatusFeasible
+        if h.getInfo().primal_solution_status != highspy.SolutionStatus.kSolutionStatusFeasible:
             return None
         x = np.asarray(h.getSolution().col_value)[idx]
         chosen = np.flatnonzero(x > 0.5)
@@ -241,15 +238,13 @@ def waited_bound(eng: Engine, cap: int) -> tuple[float, np.ndarray, list[list[np
     DP (exact up to `cap` waited steps), each car's DP value, and the DP's value tensors."""
     slices = eng.backward_waited(cap)
     values = eng.entry_cost(eng.mu)
-    for b, blk in enumerate(eng.blocks):
+    for b in range(len(eng.blocks)):
         cs = eng._cars_of_block[b]
-        s0 = np.minimum(eng.w0[cs], cap)
+        s0 = np.minimum(eng.w0[cs], cap)  # each car starts in the slice of the steps it has waited
         for s in np.unique(s0).tolist():
             m = cs[s0 == s]
-            values[m] += slices[b][s][eng.start_step[m], eng.start_node[m], blk.P + eng.start_level[m],
-                                      eng.group_of[m]]
-    coupling = eng.coupling_minima()[0]
-    return float(values.sum() - VALUE_RTOL * np.abs(values).sum()) + coupling, values, slices
+            values[m] += eng.start_values(b, m, slices[b][s])
+    return eng.lower_bound(values, eng.coupling_minima()[0]), values, slices
 
 
 @dataclass
@@ -273,30 +268,31 @@ def refine_bound(eng: Engine, plans: list[np.ndarray], center: tuple[np.ndarray,
     the DP, not of these prices). `first_estimate`: seconds the first iteration is expected to take
     (none is started that would end past the deadline). The last `integer_seconds` go to the master
     with integral plan weights (`Master.best_integer`): a plan within capacity from the held plans."""
-    integer_from = deadline - integer_seconds
-    plan_deadline = deadline
-    deadline = integer_from if integer_seconds > 0 else deadline
-    counts = np.max([evaluate(eng, rows, np.arange(eng.n_cars)).v for rows in plans], axis=0)
-    master = Master(eng, counts)
-    for rows in plans:
-        master.add(columns_of(eng, rows, np.arange(eng.n_cars)))
-    best = ColgenResult(-np.inf, None, 0, master.n_columns, float("nan"), False)
+    lp_deadline = deadline - integer_seconds
+    start = [columns_of(eng, rows, np.arange(eng.n_cars)) for rows in plans]
+    counts = np.zeros((len(plans), eng.E * eng.H))  # cars per edge cell in each plan
+    for i, cols in enumerate(start):
+        for col in cols:
+            counts[i, col.edge_cells] += col.edge_counts
+    master = Master(eng, counts.max(axis=0).reshape(eng.E, eng.H))
+    for cols in start:
+        master.add(cols)
+    best = ColgenResult(-np.inf, None, 0, len(master.columns), float("nan"), False)
     alpha = SMOOTHING
     per_iter = first_estimate
     while best.iterations < max_iterations:
         t = time.perf_counter()
-        if t + per_iter > deadline:
+        if t + per_iter > lp_deadline:
             break
-        sol = master.solve(deadline - t)
+        sol = master.solve(lp_deadline - t)
         if sol is None:
             break
         best.lp_value, sigma, mu, lam = sol
         if best.prices is None:
             eng.mu, eng.lam = center[0].copy(), center[1].copy()
         else:
-            a = alpha
-            eng.mu = a * best.prices[0] + (1 - a) * mu
-            eng.lam = a * best.prices[1] + (1 - a) * lam
+            eng.mu = alpha * best.prices[0] + (1 - alpha) * mu
+            eng.lam = alpha * best.prices[1] + (1 - alpha) * lam
         lower, values, slices = waited_bound(eng, cap)
         if lower > best.lower:
             best.lower, best.prices = lower, (eng.mu.copy(), eng.lam.copy())
@@ -317,9 +313,9 @@ def refine_bound(eng: Engine, plans: list[np.ndarray], center: tuple[np.ndarray,
             alpha = 0.0  # mispricing at the smoothed prices: try the master's duals themselves
         now = time.perf_counter()
         per_iter = now - t if best.iterations == 1 else 0.5 * (per_iter + now - t)
-    best.columns = master.n_columns
+    best.columns = len(master.columns)
     if integer_seconds > 0 and best.iterations:
-        best.plan = master.best_integer(plan_deadline - time.perf_counter())
+        best.plan = master.best_integer(deadline - time.perf_counter())
     if best.prices is not None:
         eng.mu, eng.lam = best.prices
     return best

@@ -279,7 +279,7 @@ class Engine:
     def backward_waited(self, cap: int) -> list[list[np.ndarray]]:
         """Per block, value tensors by waited steps s = 0..cap (absolute, W0 included): a waiting step
         from s costs w_wait*(2s+1), the true quadratic increment, and leads to slice s+1 (slice cap
-        keeps its increment). Used for small re-plans, where waiting must be priced per path."""
+        keeps its increment). For re-plans and bounds where waiting must be priced per path."""
         f = self.dtype
         dc = self.drive_costs(self.mu)[self.perm].astype(f)
         lam_ch = self.charge_prices()
@@ -298,13 +298,22 @@ class Engine:
     # ------------------------------------------------------------------ dual value
     def car_values(self) -> np.ndarray:
         """Each car's best-response Lagrangian cost (from the current V)."""
-        out = np.empty(self.n_cars)
-        ent = self.entry_cost(self.mu)
+        out = self.entry_cost(self.mu)
         for b, blk in enumerate(self.blocks):
             cs = self._cars_of_block[b]
-            out[cs] = blk.V[self.start_step[cs], self.start_node[cs], blk.P + self.start_level[cs],
-                            self.group_of[cs]]
-        return out + ent
+            out[cs] += self.start_values(b, cs, blk.V)
+        return out
+
+    def start_values(self, b: int, cars: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """The value tensor `V` of block b (its own or a waited-steps slice) at each car's start state."""
+        return V[self.start_step[cars], self.start_node[cars], self.blocks[b].P + self.start_level[cars],
+                 self.group_of[cars]]
+
+    @staticmethod
+    def lower_bound(values: np.ndarray, copy_minima: float) -> float:
+        """A certified bound from the cars' values read off float32 tensors (lowered by their rounding
+        margin) and the copy sub-problem minima."""
+        return float(values.sum() - VALUE_RTOL * np.abs(values).sum()) + copy_minima
 
     def entry_cost(self, mu: np.ndarray | None) -> np.ndarray:
         """Cost of each car's forced rest of its current edge (0 for cars at a node)."""

@@ -27,7 +27,7 @@ import numpy as np
 from solver_core.discretise import Discretisation
 from solver_core.lagrange.assemble import car_paths
 from solver_core.lagrange.colgen import refine_bound, waited_bound
-from solver_core.lagrange.core import K_CHARGE, K_DRIVE, K_WAIT, VALUE_RTOL, Engine, SimResult
+from solver_core.lagrange.core import K_CHARGE, K_DRIVE, K_WAIT, Engine, SimResult
 from solver_core.lagrange.improve import evaluate, improve, plan_rows
 from solver_core.lagrange.waited import ruin_recreate
 from solver_core.plan import assemble_schedule
@@ -226,8 +226,7 @@ def _dual_loop(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_ga
         tb = time.perf_counter() - tb
         dual.per_backward = tb if dual.per_backward == 0.0 else 0.5 * (dual.per_backward + tb)
         sub, vs, us, wst = eng.sub_values()
-        cv = eng.car_values()
-        lower = float(cv.sum() - VALUE_RTOL * np.abs(cv).sum()) + sub  # float32 values: rounding margin
+        lower = eng.lower_bound(eng.car_values(), sub)
         improved = not np.isfinite(best.lower) or lower > best.lower + 1e-9 * max(1.0, abs(best.lower))
         if improved:
             best.lower = lower
@@ -241,7 +240,7 @@ def _dual_loop(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_ga
         dual.per_iter = now - t if dual.per_iter == 0.0 else 0.5 * (dual.per_iter + now - t)
 
 
-def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish_rows: np.ndarray, dual_end: float,
+def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult, dual_end: float,
                       window: float, target_gap: float, max_iterations: int, notes: list[str]) -> None:
     """The price iterations until `dual_end`, the last `window` seconds of them given to a stronger
     bound with waiting priced per plan: column generation where two of its iterations fit, else one
@@ -261,7 +260,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish_rows: np.nd
         return
     center = (best.prices[0].copy(), best.prices[1].copy())
     if mode == "colgen":
-        cg = refine_bound(eng, [plan_rows(best.sim), selfish_rows], center, dual_end, cap=COLGEN_WAIT_CAP,
+        cg = refine_bound(eng, [plan_rows(best.sim), plan_rows(selfish)], center, dual_end, cap=COLGEN_WAIT_CAP,
                           first_estimate=colgen_cost, integer_seconds=INTEGER_SHARE * window)
         lower, prices = cg.lower, cg.prices
         if cg.iterations:
@@ -343,7 +342,7 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
     remaining = deadline - time.perf_counter()
     search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
     dual_end = deadline - (1.0 - FIRST_SEARCH_SHARE) * search_share * remaining
-    _bound_refinement(eng, best, dual, plan_rows(selfish), dual_end, COLGEN_SHARE * (1.0 - search_share) * remaining,
+    _bound_refinement(eng, best, dual, selfish, dual_end, COLGEN_SHARE * (1.0 - search_share) * remaining,
                       target_gap, max_iterations, notes)
     search(deadline, last=True)
     _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)  # time the search left over
