@@ -42,33 +42,48 @@ def _child(conn: Any, fn: Callable[[], Any]) -> None:
         conn.close()
 
 
-def call_with_deadline(fn: Callable[[], Any], seconds: float) -> Any:
-    """Return fn() computed in a forked child, or raise DeadlineExceeded after `seconds`.
+def can_fork() -> bool:
+    """Whether work can go to a forked child here (Linux/macOS, and not switched off by EVSCHED_NO_FORK)."""
+    return "fork" in mp.get_all_start_methods() and not os.environ.get("EVSCHED_NO_FORK")
 
-    The child inherits the parent's memory (fork), so fn may close over large unpicklable objects;
-    only its result is pickled back. Without fork (not Linux/macOS) fn runs inline.
-    """
-    if "fork" not in mp.get_all_start_methods() or os.environ.get("EVSCHED_NO_FORK"):
+
+class Forked:
+    """fn() started in a forked child at once; its answer is collected by `result` (the child is
+    killed then, answered or not). The child inherits the parent's memory (fork), so fn may close over
+    large unpicklable objects; only its result is pickled back."""
+
+    def __init__(self, fn: Callable[[], Any]) -> None:
+        ctx = mp.get_context("fork")
+        self._conn, child = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_child, args=(child, fn), daemon=True)
+        self._proc.start()
+        child.close()
+
+    def result(self, seconds: float) -> Any:
+        """fn()'s value, waiting at most `seconds` (DeadlineExceeded after that; RuntimeError if fn
+        raised or the child died)."""
+        try:
+            if not self._conn.poll(max(0.0, seconds)):
+                raise DeadlineExceeded(f"no answer within {seconds:.1f} s")
+            tag, payload = self._conn.recv()
+        except EOFError as exc:
+            raise RuntimeError("solver process died without an answer") from exc
+        finally:
+            if self._proc.is_alive():
+                os.kill(self._proc.pid, signal.SIGKILL)
+            self._proc.join(5)
+            self._conn.close()
+        if tag == "error":
+            raise RuntimeError(payload)
+        return payload
+
+
+def call_with_deadline(fn: Callable[[], Any], seconds: float) -> Any:
+    """Return fn() computed in a forked child (`Forked`), or raise DeadlineExceeded after `seconds`.
+    Without fork fn runs inline."""
+    if not can_fork():
         return fn()
-    ctx = mp.get_context("fork")
-    parent, child = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child, args=(child, fn), daemon=True)
-    proc.start()
-    child.close()
-    try:
-        if not parent.poll(seconds):
-            raise DeadlineExceeded(f"no answer within {seconds:.1f} s")
-        tag, payload = parent.recv()
-    except EOFError as exc:
-        raise RuntimeError("solver process died without an answer") from exc
-    finally:
-        if proc.is_alive():
-            os.kill(proc.pid, signal.SIGKILL)
-        proc.join(5)
-        parent.close()
-    if tag == "error":
-        raise RuntimeError(payload)
-    return payload
+    return Forked(fn).result(seconds)
 
 
 def solve_within(run: Callable[[float], T], time_limit: float, started: float, *, hard: bool = True) -> T:

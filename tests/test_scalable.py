@@ -211,3 +211,30 @@ def test_status_says_why_it_stopped(data_dir) -> None:  # type: ignore[no-untype
     _valid(two, s2)
     assert s2.gap is not None and s2.gap > 0
     assert s2.status.termination is TerminationCondition.ITERATION_LIMIT and s2.wall_seconds < 10
+
+
+def test_search_in_a_child_process_and_in_one(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The local search in a forked child (the default where fork exists) and in this process give
+    valid schedules that beat their selfish start; a child that fails leaves the price iterations'
+    plan, still valid and never worse than selfish, with a note saying so."""
+    from solver_core.solvers import scalable
+    from solver_core.solvers.selfish import solve_selfish_cheapest
+
+    p = irish(300, seed=2)
+    base = solve_selfish_cheapest(p).objective
+    assert base is not None
+    for parallel in (True, False):
+        s, _ = solve_scalable_state(p, time_limit=4, parallel=parallel)
+        _valid(p, s)
+        moved = next(n for n in s.notes if "local search accepted" in n)
+        assert not moved.startswith("plan +") and " 0 group re-plans" not in moved
+        assert s.objective < base - 1.0
+
+    def broken(*args, **kw):  # type: ignore[no-untyped-def]
+        raise ValueError("search broke")
+
+    monkeypatch.setattr(scalable, "_search", broken)
+    s, _ = solve_scalable_state(p, time_limit=3, parallel=True)
+    _valid(p, s)
+    assert s.objective <= base + 1e-6 * abs(base)
+    assert any("the local search's process gave no plan (ValueError: search broke)" in n for n in s.notes)

@@ -26,6 +26,7 @@ import numpy as np
 
 from solver_core.costtogo import cost_to_go
 from solver_core.discretise import CarSetup, Discretisation, VehicleTables
+from solver_core.lagrange.kernels import backward_layers
 from solver_core.vehicle import Vehicle
 
 INF = np.inf
@@ -57,6 +58,8 @@ class Block:
     gmask: list[np.ndarray] = field(repr=False, default_factory=list)  # per d: (S, L1, 1) 0/inf
     cc: np.ndarray = field(repr=False, default=None)  # (S, H, Dmax+1) charge cost of d levels
     dest_flat: np.ndarray = field(repr=False, default=None)
+    dest: np.ndarray = field(repr=False, default=None)  # (G,) destination node per group
+    arr: np.ndarray = field(repr=False, default=None)  # (G,) arrival level per group
 
     @property
     def G(self) -> int:
@@ -191,6 +194,8 @@ class Engine:
             ls = np.arange(arr, L1)
             flat.append((dest * L1 + ls) * G + g)
         blk.dest_flat = np.concatenate(flat)
+        blk.dest = np.array([d for d, _ in blk.keys], dtype=np.int64)
+        blk.arr = np.array([a for _, a in blk.keys], dtype=np.int64)
 
     def _vehicle_arrays(self, blk: Block) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
         """Drive-arc rows into the value tensor, charge-gain masks and charge costs of a vehicle."""
@@ -231,23 +236,37 @@ class Engine:
         return self.lam[self.ch_to_all] if self.st_ch.size else np.zeros((0, self.H))
 
     # ------------------------------------------------------------------ backward DP
-    def backward(self) -> None:
-        """Value tensors of every block under the current multipliers."""
+    def backward(self, *, reference: bool = False) -> None:
+        """Value tensors of every block under the current multipliers (`reference`: by the plain-numpy
+        pass, the compiled kernel's cross-check)."""
         f = self.dtype
-        dc = self.drive_costs(self.mu)[self.perm].astype(f)
+        dc = self.drive_costs(self.mu).astype(f)
         lam_ch = self.charge_prices()
         for b, blk in enumerate(self.blocks):
-            self._backward_block(blk, self.pi[b].astype(f), dc, (blk.cc + lam_ch[:, :, None]).astype(f))
+            self._backward_block(blk, self.pi[b].astype(f), dc, (blk.cc + lam_ch[:, :, None]).astype(f),
+                                 reference=reference)
 
     def _backward_block(self, blk: Block, pi: np.ndarray, dc: np.ndarray, chc: np.ndarray,
-                        wait_into: np.ndarray | None = None) -> None:
-        """One backward pass over the time layers for all groups of `blk`; `chc[s, k, d]` is the priced
-        cost of charging d levels at station row s in step k; a waiting step costs `pi` and leads to
-        the same tensor, or to `wait_into` when given (the next waited-steps slice)."""
+                        wait_into: np.ndarray | None = None, *, reference: bool = False) -> None:
+        """One backward pass over the time layers for all groups of `blk`; `dc[e, k]` is the priced cost
+        of driving edge e from step k, `chc[s, k, d]` that of charging d levels at station row s in
+        step k; a waiting step costs `pi` and leads to the same tensor, or to `wait_into` when given
+        (the next waited-steps slice)."""
+        blk.V[self.H, :, blk.P: blk.P + blk.L1, :] = blk.vctg
+        if reference:
+            self._backward_block_numpy(blk, pi, dc[self.perm], chc, wait_into)
+            return
+        backward_layers(blk.V, blk.V if wait_into is None else wait_into, pi, chc, self.ch_row, blk.gain,
+                        self.out_pad, self.tau, self.head, blk.cons, dc, blk.dest, blk.arr, blk.lmin, blk.P,
+                        blk.L1, self.H)
+
+    def _backward_block_numpy(self, blk: Block, pi: np.ndarray, dc: np.ndarray, chc: np.ndarray,
+                              wait_into: np.ndarray | None) -> None:
+        """`_backward_block` in numpy (drive costs `dc` in the `perm` edge order): vectorised over
+        layers x nodes x levels x groups, kept as the reference the compiled kernel is tested against."""
         H, N = self.H, self.N
         G, L1, P, Lp = blk.G, blk.L1, blk.P, blk.Lp
         V = blk.V
-        V[H, :, P: P + L1, :] = blk.vctg
         Vflat = V.reshape((H + 1) * N * Lp, G)
         st = self.st_ch
         tau_s = self.tau[self.perm]
@@ -276,12 +295,12 @@ class Engine:
             Vk.reshape(-1)[blk.dest_flat] = 0.0
             V[k, :, P: P + L1, :] = Vk
 
-    def backward_waited(self, cap: int) -> list[list[np.ndarray]]:
+    def backward_waited(self, cap: int, *, reference: bool = False) -> list[list[np.ndarray]]:
         """Per block, value tensors by waited steps s = 0..cap (absolute, W0 included): a waiting step
         from s costs w_wait*(2s+1), the true quadratic increment, and leads to slice s+1 (slice cap
         keeps its increment). For re-plans and bounds where waiting must be priced per path."""
         f = self.dtype
-        dc = self.drive_costs(self.mu)[self.perm].astype(f)
+        dc = self.drive_costs(self.mu).astype(f)
         lam_ch = self.charge_prices()
         out = []
         for blk in self.blocks:
@@ -290,7 +309,7 @@ class Engine:
             nxt = None
             for s in range(cap, -1, -1):
                 price = np.full(blk.G, self.w_wait * (2 * s + 1), dtype=f)
-                self._backward_block(blk, price, dc, chc, wait_into=nxt)
+                self._backward_block(blk, price, dc, chc, wait_into=nxt, reference=reference)
                 slices[s] = nxt = blk.V.copy()
             out.append(slices)
         return out

@@ -11,6 +11,7 @@ new plans replace the old ones only if the true aggregate cost falls, so the res
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -123,9 +124,9 @@ def _replan(eng: Engine, grp: _Group, others: SimResult, wait_price: float) -> n
 
 
 def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, batch: int = 1_000_000,
-            good_enough: float = -np.inf) -> tuple[SimResult, int]:
-    """Sweeps of group re-planning on `plan` until no group improves, `deadline`, or a cost at most
-    `good_enough`; returns (plan, accepted re-plans)."""
+            enough: Callable[[float], bool] | None = None) -> tuple[SimResult, int]:
+    """Sweeps of group re-planning on `plan` until no group improves, `deadline`, or `enough(cost)`
+    (told each new cost) says stop; returns (plan, accepted re-plans)."""
     rows = plan_rows(plan)
     cur = evaluate(eng, rows, np.arange(eng.n_cars))
     groups = _groups(eng, batch, cur.W)
@@ -133,7 +134,7 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
     for _ in range(max_sweeps):
         gained = False
         for grp in sorted(groups, key=lambda g: -float(cur.W[g.cars].sum())):
-            if time.perf_counter() > deadline or cur.cost <= good_enough:
+            if time.perf_counter() > deadline or (enough is not None and enough(cur.cost)):
                 return cur, accepted
             mine = np.isin(rows[:, 0], grp.cars)
             own = evaluate(eng, rows[mine], grp.cars)

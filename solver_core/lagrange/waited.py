@@ -13,6 +13,7 @@ loaded problems).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -115,17 +116,17 @@ def _reinsert(eng: Engine, cur: SimResult, rows: np.ndarray, order: np.ndarray,
 
 
 def ruin_recreate(eng: Engine, plan: SimResult, deadline: float, *, seed: int = 0, max_cars: int = 4,
-                  good_enough: float = -np.inf) -> tuple[SimResult, int]:
+                  enough: Callable[[float], bool] | None = None) -> tuple[SimResult, int]:
     """Large-neighbourhood search: take 1 to `max_cars` cars that charge or wait at one station
     (drawn at random, seeded), put them back one by one in a random order by their waited DP, keep
     the result if the true aggregate cost falls and every station stays within capacity; until
-    `deadline` or a cost at most `good_enough`. Returns (plan, accepted moves)."""
+    `deadline` or `enough(cost)` (told each new cost) says stop. Returns (plan, accepted moves)."""
     rng = np.random.default_rng(seed)
     rows = plan_rows(plan)
     cur = evaluate(eng, rows, np.arange(eng.n_cars))
     cap_ok = eng.S_all[:, None]
     accepted = 0
-    while time.perf_counter() < deadline and cur.cost > good_enough:
+    while time.perf_counter() < deadline and not (enough is not None and enough(cur.cost)):
         at_station = np.isin(rows[:, 2], (K_CHARGE, K_WAIT)) & (eng.st_row[rows[:, 4]] >= 0)
         if not at_station.any():
             break

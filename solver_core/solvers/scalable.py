@@ -19,11 +19,15 @@
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
+from solver_core.deadline import DeadlineExceeded, Forked, can_fork
 from solver_core.discretise import Discretisation
 from solver_core.lagrange.assemble import car_paths
 from solver_core.lagrange.colgen import refine_bound, waited_bound
@@ -58,6 +62,10 @@ PRIMAL_EVERY = 4
 #: the Irish network at 1000 and 4000 cars: timelines, routes, slots and the cost recount of
 #: `assemble_schedule`; the rest is margin for a slower or busier machine).
 FINISH_S_PER_CAR = 1.2e-3
+#: With the search in a child process: it stops this share of the budget before the deadline (to
+#: send its plan back), and its plan is awaited up to this share after it (then the child is killed).
+CHILD_MARGIN = 0.02
+CHILD_GRACE = 0.2
 
 
 @dataclass
@@ -138,6 +146,17 @@ class _Best:
     lower: float = -np.inf
     iterations: int = 0
     prices: tuple[np.ndarray, np.ndarray, list[np.ndarray]] | None = None  # (mu, lam, pi) of `lower`
+    #: with the search in a child process: [the child's best cost, this process's best bound], shared
+    shared: Any = None
+
+    def target(self) -> float:
+        """The cheapest plan cost known here or in the searching child (the Polyak target and the gap)."""
+        return self.upper if self.shared is None else min(self.upper, self.shared[0])
+
+    def set_lower(self, lower: float, prices: tuple[np.ndarray, np.ndarray, list[np.ndarray]]) -> None:
+        self.lower, self.prices = lower, prices
+        if self.shared is not None:
+            self.shared[1] = lower
 
 
 def _init_prices_from(eng: Engine, sim: SimResult) -> None:
@@ -179,7 +198,8 @@ def _offer(best: _Best, sim: SimResult) -> None:
 
 
 def _gap(best: _Best) -> float:
-    return max(0.0, best.upper - best.lower) / max(1.0, abs(best.upper))
+    upper = best.target()
+    return max(0.0, upper - best.lower) / max(1.0, abs(upper))
 
 
 @dataclass
@@ -207,7 +227,7 @@ def _take_step(eng: Engine, best: _Best, dual: _Dual) -> None:
     dual.stall = 0 if improved else dual.stall + 1
     if dual.stall >= 3:
         dual.theta, dual.stall = 0.5 * dual.theta, 0
-    _step(eng, eng.simulate(capacity=False), vs, us, wst, best.upper - lower, dual.theta)
+    _step(eng, eng.simulate(capacity=False), vs, us, wst, best.target() - lower, dual.theta)
 
 
 def _dual_loop(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_gap: float,
@@ -229,8 +249,7 @@ def _dual_loop(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_ga
         lower = eng.lower_bound(eng.car_values(), sub)
         improved = not np.isfinite(best.lower) or lower > best.lower + 1e-9 * max(1.0, abs(best.lower))
         if improved:
-            best.lower = lower
-            best.prices = (eng.mu.copy(), eng.lam.copy(), [p.copy() for p in eng.pi])
+            best.set_lower(lower, (eng.mu.copy(), eng.lam.copy(), [p.copy() for p in eng.pi]))
         if best.iterations % PRIMAL_EVERY == 0:
             for true_wait in (False, True):  # two cheap primal variants per price vector, keep the best
                 _offer(best, eng.simulate(capacity=True, record=True, true_wait=true_wait))
@@ -269,7 +288,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         if cg.plan is not None:
             chosen = evaluate(eng, cg.plan, np.arange(eng.n_cars))
             if (chosen.U - eng.S_all[:, None]).max(initial=0) <= 0:  # within capacity by construction
-                notes.append(f"best choice of the generated plans: {chosen.cost:.2f} (plan so far {best.upper:.2f})")
+                notes.append(f"best choice of the generated plans: {chosen.cost:.2f} (plan so far {best.target():.2f})")
                 _offer(best, chosen)
     else:
         eng.mu, eng.lam = center
@@ -278,17 +297,40 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         notes.append(f"waiting priced per path at the best prices: bound {lower:.2f} (price iterations "
                      f"{best.lower:.2f})")
     if prices is not None and lower > best.lower:
-        best.lower = lower
-        best.prices = (prices[0].copy(), prices[1].copy(), [p.copy() for p in eng.pi])
+        best.set_lower(lower, (prices[0].copy(), prices[1].copy(), [p.copy() for p in eng.pi]))
     # the price iterations go on from the best prices (the engine's value tensors are the DP's)
     eng.mu, eng.lam = best.prices[0].copy(), best.prices[1].copy()
     dual.pending = None
 
 
+def _enough(target_gap: float, shared: Any) -> Callable[[float], bool]:
+    """The searching child's stop rule: it publishes each better cost in `shared[0]` and stops once that
+    is within `target_gap` of the bound the parent publishes in `shared[1]`."""
+    def enough(cost: float) -> bool:
+        shared[0] = min(shared[0], cost)
+        return target_gap >= 1 or cost <= shared[1] / (1.0 - target_gap)
+    return enough
+
+
+def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[float], bool], *,
+            last: bool) -> tuple[np.ndarray, int, int]:
+    """The local search from `start` until `until`: group re-plans, and where `last` and they have
+    converged with time to spare, ruin and recreate. Returns (the plan's decision rows, group
+    re-plans accepted, ruin-and-recreate moves accepted)."""
+    searched, n_acc = improve(eng, start, until, batch=SEARCH_BATCH, enough=enough)
+    n_lns = 0
+    if last and not enough(searched.cost) and time.perf_counter() < until:
+        searched, n_lns = ruin_recreate(eng, searched, until, seed=eng.n_cars, enough=enough)
+    return plan_rows(searched), n_acc, n_lns
+
+
 def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_start: WarmStart | None = None,
-                         target_gap: float = 0.02, max_iterations: int = 500,
-                         search_share: float = SEARCH_SHARE) -> tuple[Schedule, WarmStart]:
-    """`solve_scalable`, also returning its prices and plans for a warm start of the next tick."""
+                         target_gap: float = 0.02, max_iterations: int = 500, search_share: float = SEARCH_SHARE,
+                         parallel: bool | None = None) -> tuple[Schedule, WarmStart]:
+    """`solve_scalable`, also returning its prices and plans for a warm start of the next tick.
+    `parallel` (default: where fork is available) runs the local search in a forked child while this
+    process runs the price iterations, each for the whole budget; `search_share` splits the budget
+    between them otherwise."""
     t0 = time.perf_counter()
     disc = Discretisation(problem)
     setups, unserved = split_cars(disc)
@@ -320,32 +362,49 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
     if warm_start is not None:
         _apply_warm(eng, warm_start)
         notes.append(f"warm start: prices shifted by {warm_start.shift} steps")
-    accepted = lns_accepted = 0
-
-    def search(until: float, *, last: bool = False) -> None:
-        nonlocal accepted, lns_accepted
-        good_enough = best.lower / (1.0 - target_gap) if target_gap < 1 else np.inf
-        if _gap(best) > target_gap and best.sim is not None:
-            searched, n_acc = improve(eng, best.sim, until, batch=SEARCH_BATCH, good_enough=good_enough)
-            accepted += n_acc
-            _offer(best, searched)
-        # the group search has converged with time to spare: ruin and recreate till the deadline
-        if last and _gap(best) > target_gap and best.sim is not None and time.perf_counter() < until:
-            searched, n_acc = ruin_recreate(eng, best.sim, until, seed=eng.n_cars, good_enough=good_enough)
-            lns_accepted += n_acc
-            _offer(best, searched)
-
     dual = _Dual(init_prices=warm_start is None, theta=FIRST_STEP)
     # a first bound at the starting prices (a warm start's are good: the search may stop at once)
     _dual_loop(eng, best, dual, deadline, target_gap, 1)
-    # a first share of the search before the prices: a good plan makes a good Polyak target
     remaining = deadline - time.perf_counter()
-    search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
-    dual_end = deadline - (1.0 - FIRST_SEARCH_SHARE) * search_share * remaining
-    _bound_refinement(eng, best, dual, selfish, dual_end, COLGEN_SHARE * (1.0 - search_share) * remaining,
-                      target_gap, max_iterations, notes)
-    search(deadline, last=True)
-    _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)  # time the search left over
+    if parallel is None:
+        parallel = can_fork()
+    if parallel and _gap(best) > target_gap and best.sim is not None:
+        # the search in a child process on the other core, the prices here, each for the whole budget
+        best.shared = mp.get_context("fork").Array("d", [np.inf, best.lower], lock=False)
+        start, shared = best.sim, best.shared
+        child = Forked(lambda: _search(eng, start, deadline - CHILD_MARGIN * remaining,
+                                       _enough(target_gap, shared), last=True))
+        _bound_refinement(eng, best, dual, selfish, deadline, COLGEN_SHARE * remaining, target_gap,
+                          max_iterations, notes)
+        _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)
+        try:
+            rows, accepted, lns_accepted = child.result(deadline - time.perf_counter() + CHILD_GRACE * remaining)
+            _offer(best, evaluate(eng, rows, np.arange(eng.n_cars)))
+        except (DeadlineExceeded, RuntimeError) as exc:
+            accepted = lns_accepted = 0
+            notes.append(f"the local search's process gave no plan ({str(exc).splitlines()[0]}): "
+                         "the plan is the price iterations' best")
+        best.shared = None
+    else:
+        # one process: a first share of the search before the prices (a good plan makes a good
+        # Polyak target), the price iterations and the stronger bound, the rest of the search
+        def enough(cost: float) -> bool:
+            return cost <= best.lower / (1.0 - target_gap) if target_gap < 1 else True
+
+        def search(until: float, *, last: bool = False) -> tuple[int, int]:
+            if _gap(best) <= target_gap or best.sim is None:
+                return 0, 0
+            rows, n_acc, n_lns = _search(eng, best.sim, until, enough, last=last)
+            _offer(best, evaluate(eng, rows, np.arange(eng.n_cars)))
+            return n_acc, n_lns
+
+        accepted, _ = search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
+        dual_end = deadline - (1.0 - FIRST_SEARCH_SHARE) * search_share * remaining
+        _bound_refinement(eng, best, dual, selfish, dual_end, COLGEN_SHARE * (1.0 - search_share) * remaining,
+                          target_gap, max_iterations, notes)
+        more, lns_accepted = search(deadline, last=True)
+        accepted += more
+        _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)  # time the search left over
     gap = _gap(best)
     notes.append(f"plan {best.upper - selfish_cost:+.2f} vs the selfish plan (cheapest sense); local search "
                  f"accepted {accepted} group re-plans, {lns_accepted} ruin-and-recreate moves")
