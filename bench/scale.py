@@ -57,7 +57,8 @@ def _queues(problem: Problem, s: Schedule) -> tuple[int, float, int]:
 
 
 def _run_one(solver: str, problem: Problem, time_limit: float) -> dict[str, Any]:
-    """Solve in this process (a forked child) and summarise; peak RSS of this child in MB."""
+    """Solve in this process (a forked child) and summarise; peak RSS in MB of this child or of the
+    process it forked (the scalable solver's local search), the larger."""
     from solver_core.solvers.registry import solve
 
     t0 = time.perf_counter()
@@ -66,7 +67,7 @@ def _run_one(solver: str, problem: Problem, time_limit: float) -> dict[str, Any]
     wall = time.perf_counter() - t0
     viol = check_schedule(problem, s) if s.cars else []
     mx, mean_q, waits = _queues(problem, s)
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    rss = max(resource.getrusage(who).ru_maxrss for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)) / 1024.0
     row = dict(wall=wall, objective=s.objective, bound=s.bound, gap=s.gap, status=s.status.termination.value,
                unserved=len(s.unserved), violations=len(viol), max_queue=mx, mean_queue=mean_q,
                waiting_steps=waits, peak_mb=rss, notes=" | ".join(s.notes[-2:]))
@@ -82,7 +83,9 @@ def run(solver: str, problem: Problem, time_limit: float, repeats: int, hard: fl
             rows.append(call_with_deadline(lambda: _run_one(solver, problem, time_limit), hard))
         except (DeadlineExceeded, RuntimeError) as exc:
             return dict(status=f"failed: {str(exc).splitlines()[0][:60]}", wall=float("nan"))
-    out = dict(rows[-1])
+    # the run of the median gap stands for the others (its cost, bound and queues agree with each other)
+    by_gap = sorted(rows, key=lambda r: -1.0 if r["gap"] is None else r["gap"])
+    out = dict(by_gap[(len(by_gap) - 1) // 2])
     out["wall"] = statistics.median(r["wall"] for r in rows)
     out["wall_all"] = ";".join(f"{r['wall']:.2f}" for r in rows)
     return out

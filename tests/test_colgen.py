@@ -154,7 +154,7 @@ def test_best_choice_of_generated_plans_is_within_capacity_and_between_bound_and
     eng.backward()
     cg = refine_bound(eng, [rows], (eng.mu.copy(), eng.lam.copy()), time.perf_counter() + 20, cap=8,
                       integer_seconds=5)
-    assert cg.iterations >= 1 and cg.plan is not None
+    assert cg.iterations >= 2 and cg.plan is not None  # a MIP only after two iterations
     chosen = evaluate(eng, cg.plan, np.arange(eng.n_cars))
     assert sorted(np.unique(cg.plan[:, 0]).tolist()) == list(range(eng.n_cars))  # one plan per car
     assert (chosen.U - eng.S_all[:, None]).max() <= 0  # capacity

@@ -267,7 +267,8 @@ def refine_bound(eng: Engine, plans: list[np.ndarray], center: tuple[np.ndarray,
     engine's (mu, lam) at the returned prices when a bound was found (its value tensors are those of
     the DP, not of these prices). `first_estimate`: seconds the first iteration is expected to take
     (none is started that would end past the deadline). The last `integer_seconds` go to the master
-    with integral plan weights (`Master.best_integer`): a plan within capacity from the held plans."""
+    with integral plan weights (`Master.best_integer`, after two iterations or more): a plan within
+    capacity from the held plans."""
     lp_deadline = deadline - integer_seconds
     start = [columns_of(eng, rows, np.arange(eng.n_cars)) for rows in plans]
     counts = np.zeros((len(plans), eng.E * eng.H))  # cars per edge cell in each plan
@@ -314,7 +315,9 @@ def refine_bound(eng: Engine, plans: list[np.ndarray], center: tuple[np.ndarray,
         now = time.perf_counter()
         per_iter = now - t if best.iterations == 1 else 0.5 * (per_iter + now - t)
     best.columns = len(master.columns)
-    if integer_seconds > 0 and best.iterations:
+    # after one iteration the held plans are the start plans and one DP plan per car: not worth a MIP
+    # (the caller's local search or price iterations take the time back)
+    if integer_seconds > 0 and best.iterations >= 2:
         best.plan = master.best_integer(deadline - time.perf_counter())
     if best.prices is not None:
         eng.mu, eng.lam = best.prices
