@@ -16,7 +16,9 @@ ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 \
     EVSCHED_CLOCK=accelerated
 RUN useradd --create-home --uid 10001 evsched && mkdir -p /data && chown evsched:evsched /data
 COPY --from=build /wheels /wheels
-RUN pip install --no-index --find-links /wheels evsched && rm -rf /wheels
+RUN pip install --no-index --find-links /wheels evsched && rm -rf /wheels \
+    && python -c "from solver_core.lagrange.kernels import warm_up; warm_up()"
+# (compiles the numba kernels into the package's own cache while it is still writable)
 USER evsched
 WORKDIR /data
 VOLUME ["/data"]

@@ -55,7 +55,9 @@ class Forked:
     def __init__(self, fn: Callable[[], Any]) -> None:
         ctx = mp.get_context("fork")
         self._conn, child = ctx.Pipe(duplex=False)
-        self._proc = ctx.Process(target=_child, args=(child, fn), daemon=True)
+        # not daemonic: a daemonic process may not have children, and the solve may itself run in a
+        # forked child (a benchmark's, the exact solver's); `result` kills it in any case
+        self._proc = ctx.Process(target=_child, args=(child, fn), daemon=False)
         self._proc.start()
         child.close()
 

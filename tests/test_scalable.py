@@ -238,3 +238,16 @@ def test_search_in_a_child_process_and_in_one(data_dir, monkeypatch) -> None:  #
     _valid(p, s)
     assert s.objective <= base + 1e-6 * abs(base)
     assert any("the local search's process gave no plan (ValueError: search broke)" in n for n in s.notes)
+
+
+def test_parallel_search_inside_a_forked_child(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """A solve that itself runs in a forked child (a benchmark's, the exact solver's deadline child)
+    still forks its search child (it failed with 'daemonic processes are not allowed to have
+    children' when the deadline children were daemonic)."""
+    from solver_core.deadline import call_with_deadline
+
+    p = irish(200, seed=3)
+    s = call_with_deadline(lambda: solve_scalable_state(p, time_limit=3)[0], 30)
+    _valid(p, s)
+    assert not any("gave no plan" in n for n in s.notes)
+    assert any("local search accepted" in n and " 0 group re-plans" not in n for n in s.notes)

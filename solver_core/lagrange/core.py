@@ -247,32 +247,33 @@ class Engine:
                                  reference=reference)
 
     def _backward_block(self, blk: Block, pi: np.ndarray, dc: np.ndarray, chc: np.ndarray,
-                        wait_into: np.ndarray | None = None, *, reference: bool = False) -> None:
-        """One backward pass over the time layers for all groups of `blk`; `dc[e, k]` is the priced cost
-        of driving edge e from step k, `chc[s, k, d]` that of charging d levels at station row s in
-        step k; a waiting step costs `pi` and leads to the same tensor, or to `wait_into` when given
-        (the next waited-steps slice)."""
-        blk.V[self.H, :, blk.P: blk.P + blk.L1, :] = blk.vctg
+                        wait_into: np.ndarray | None = None, *, out: np.ndarray | None = None,
+                        reference: bool = False) -> None:
+        """One backward pass over the time layers for all groups of `blk`, into `out` (a tensor shaped
+        like `blk.V` with INF outside the levels; default `blk.V`); `dc[e, k]` is the priced cost of
+        driving edge e from step k, `chc[s, k, d]` that of charging d levels at station row s in step
+        k; a waiting step costs `pi` and leads to the same tensor, or to `wait_into` when given (the
+        next waited-steps slice)."""
+        V = blk.V if out is None else out
+        V[self.H, :, blk.P: blk.P + blk.L1, :] = blk.vctg
+        after_wait = V if wait_into is None else wait_into
         if reference:
-            self._backward_block_numpy(blk, pi, dc[self.perm], chc, wait_into)
+            self._backward_block_numpy(blk, V, pi, dc[self.perm], chc, after_wait)
             return
-        backward_layers(blk.V, blk.V if wait_into is None else wait_into, pi, chc, self.ch_row, blk.gain,
-                        self.out_pad, self.tau, self.head, blk.cons, dc, blk.dest, blk.arr, blk.lmin, blk.P,
-                        blk.L1, self.H)
+        backward_layers(V, after_wait, pi, chc, self.ch_row, blk.gain, self.out_pad, self.tau, self.head, blk.cons,
+                        dc, blk.dest, blk.arr, blk.lmin, blk.P, blk.L1, self.H)
 
-    def _backward_block_numpy(self, blk: Block, pi: np.ndarray, dc: np.ndarray, chc: np.ndarray,
-                              wait_into: np.ndarray | None) -> None:
+    def _backward_block_numpy(self, blk: Block, V: np.ndarray, pi: np.ndarray, dc: np.ndarray, chc: np.ndarray,
+                              after_wait: np.ndarray) -> None:
         """`_backward_block` in numpy (drive costs `dc` in the `perm` edge order): vectorised over
         layers x nodes x levels x groups, kept as the reference the compiled kernel is tested against."""
         H, N = self.H, self.N
         G, L1, P, Lp = blk.G, blk.L1, blk.P, blk.Lp
-        V = blk.V
         Vflat = V.reshape((H + 1) * N * Lp, G)
         st = self.st_ch
         tau_s = self.tau[self.perm]
         E = tau_s.size
         layer_rows = N * Lp
-        after_wait = V if wait_into is None else wait_into
         for k in range(H - 1, -1, -1):
             Vk = after_wait[k + 1, :, P: P + L1, :] + pi[None, None, :]
             if st.size and blk.Dmax:
@@ -298,20 +299,20 @@ class Engine:
     def backward_waited(self, cap: int, *, reference: bool = False) -> list[list[np.ndarray]]:
         """Per block, value tensors by waited steps s = 0..cap (absolute, W0 included): a waiting step
         from s costs w_wait*(2s+1), the true quadratic increment, and leads to slice s+1 (slice cap
-        keeps its increment). For re-plans and bounds where waiting must be priced per path."""
+        keeps its increment). For re-plans and bounds where waiting must be priced per path; the
+        blocks' own tensors `V` are left as they were."""
         f = self.dtype
         dc = self.drive_costs(self.mu).astype(f)
         lam_ch = self.charge_prices()
         out = []
         for blk in self.blocks:
             chc = (blk.cc + lam_ch[:, :, None]).astype(f)
-            slices: list[np.ndarray] = [np.empty(0)] * (cap + 1)
-            nxt = None
+            tensors = np.full((cap + 1, *blk.V.shape), INF, dtype=f)  # each pass writes its own slice
             for s in range(cap, -1, -1):
                 price = np.full(blk.G, self.w_wait * (2 * s + 1), dtype=f)
-                self._backward_block(blk, price, dc, chc, wait_into=nxt, reference=reference)
-                slices[s] = nxt = blk.V.copy()
-            out.append(slices)
+                self._backward_block(blk, price, dc, chc, wait_into=tensors[s + 1] if s < cap else None,
+                                     out=tensors[s], reference=reference)
+            out.append(list(tensors))
         return out
 
     # ------------------------------------------------------------------ dual value

@@ -56,3 +56,16 @@ def backward_layers(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, chc: 
                     if n == dest[g] and l >= arr[g]:
                         best[g] = 0.0
                     V[k, n, li, g] = best[g]
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's disk cache) the kernel for both value dtypes on a one-node
+    problem, so that a long-running process (the service's solver worker, an image build) does not
+    pay the compilation inside its first solve's budget."""
+    i64 = np.int64
+    for f in (np.float32, np.float64):
+        V = np.full((2, 1, 3, 1), np.inf, dtype=f)
+        V[1, 0, 1, 0] = 0.0
+        backward_layers(V, V, np.zeros(1, f), np.zeros((0, 1, 1), f), np.full(1, -1, i64), np.zeros((1, 1), i64),
+                        np.full((1, 1), -1, i64), np.ones(0, i64), np.zeros(0, i64), np.zeros(0, i64),
+                        np.zeros((0, 1), f), np.zeros(1, i64), np.zeros(1, i64), 0, 1, 1, 1)

@@ -146,7 +146,8 @@ class _Best:
     lower: float = -np.inf
     iterations: int = 0
     prices: tuple[np.ndarray, np.ndarray, list[np.ndarray]] | None = None  # (mu, lam, pi) of `lower`
-    #: with the search in a child process: [the child's best cost, this process's best bound], shared
+    #: with the search in a child process: [the child's best cost, this process's best bound and best
+    #: cost], in shared memory
     shared: Any = None
 
     def target(self) -> float:
@@ -195,6 +196,8 @@ def _offer(best: _Best, sim: SimResult) -> None:
     """Keep `sim` if it is the cheapest plan so far."""
     if sim.cost < best.upper:
         best.upper, best.sim = sim.cost, sim
+        if best.shared is not None:
+            best.shared[2] = sim.cost
 
 
 def _gap(best: _Best) -> float:
@@ -305,10 +308,10 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
 
 def _enough(target_gap: float, shared: Any) -> Callable[[float], bool]:
     """The searching child's stop rule: it publishes each better cost in `shared[0]` and stops once that
-    is within `target_gap` of the bound the parent publishes in `shared[1]`."""
+    or the parent's plan (`shared[2]`) is within `target_gap` of the parent's bound (`shared[1]`)."""
     def enough(cost: float) -> bool:
         shared[0] = min(shared[0], cost)
-        return target_gap >= 1 or cost <= shared[1] / (1.0 - target_gap)
+        return target_gap >= 1 or min(cost, shared[2]) <= shared[1] / (1.0 - target_gap)
     return enough
 
 
@@ -370,7 +373,7 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
         parallel = can_fork()
     if parallel and _gap(best) > target_gap and best.sim is not None:
         # the search in a child process on the other core, the prices here, each for the whole budget
-        best.shared = mp.get_context("fork").Array("d", [np.inf, best.lower], lock=False)
+        best.shared = mp.get_context("fork").Array("d", [np.inf, best.lower, best.upper], lock=False)
         start, shared = best.sim, best.shared
         child = Forked(lambda: _search(eng, start, deadline - CHILD_MARGIN * remaining,
                                        _enough(target_gap, shared), last=True))
