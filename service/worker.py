@@ -44,10 +44,9 @@ def _worker_main(conn: Any, warm_ticks: bool = False) -> None:
     _die_with_parent()
     import traceback
 
+    from solver_core.lagrange.kernels import warm_up
     from solver_core.solvers.registry import solve
     from solver_core.solvers.ticks import TickSolver
-
-    from solver_core.lagrange.kernels import warm_up
 
     ticks = TickSolver()  # `auto` solves of the loop remember the last tick (prices and plans)
     warm_up()  # the compiled kernels are loaded (or compiled) now, not inside the first solve's budget

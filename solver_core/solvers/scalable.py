@@ -6,14 +6,15 @@
 1. Relax the coupling (station capacity and deviation, congestion, waiting) with copy variables and
    multipliers (see `solver_core.lagrange.core`). Each car's best response is a shortest path in its
    time-node-energy graph; cars sharing (vehicle, destination, arrival level) share one float32
-   value tensor, computed by a backward DP vectorised over layers x nodes x levels x groups.
+   value tensor, computed by a backward DP over the time layers (a compiled kernel).
 2. Dual value = sum of best responses + copy sub-problem minima (less a float32 rounding margin): a
    valid lower bound at any prices. Prices move by Polyak subgradient steps towards the best plan.
 3. Primal: capacity-aware forward simulations under the prices now and then, then a local search
    (`solver_core.lagrange.improve`) that re-plans small batches of cars against the others' real
    marginal costs and keeps only improvements; once it converges, ruin and recreate
    (`solver_core.lagrange.waited`) with waiting priced per path until the budget ends. Every plan
-   respects capacity; the best is kept.
+   respects capacity; the best is kept. Where fork is available the search runs in a child process
+   (the second core) for the whole budget while this process moves the prices.
 4. Warm start: prices and plans of the previous tick, shifted by the steps the state advanced.
 """
 
