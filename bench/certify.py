@@ -26,6 +26,7 @@ from solver_core.check import check_schedule  # noqa: E402
 from solver_core.lagrange.assemble import car_paths  # noqa: E402
 from solver_core.lagrange.colgen import refine_bound  # noqa: E402
 from solver_core.lagrange.improve import evaluate  # noqa: E402
+from solver_core.lagrange.kernels import warm_up  # noqa: E402
 from solver_core.plan import assemble_schedule  # noqa: E402
 from solver_core.scenarios import SCENARIOS  # noqa: E402
 from solver_core.schedule import Status, TerminationCondition  # noqa: E402
@@ -43,6 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--integer-seconds", type=float, default=300.0, help="then the MIP over the plans (s)")
     ap.add_argument("--wait-cap", type=int, default=8, help="waited steps priced exactly by the pricing DP")
     args = ap.parse_args(argv)
+    warm_up()  # the compiled kernels loaded once here, not inside each timed solve (as the service's worker)
     p = SCENARIOS[args.network](args.cars, args.seed)
     sched, state = solve_scalable_state(p, time_limit=args.time_limit)
     assert sched.objective is not None and sched.bound is not None and not check_schedule(p, sched)

@@ -29,6 +29,7 @@ from solver_core.discretise import Discretisation  # noqa: E402
 from solver_core.lagrange.assemble import car_paths  # noqa: E402
 from solver_core.lagrange.core import Engine  # noqa: E402
 from solver_core.lagrange.improve import evaluate, improve, plan_rows  # noqa: E402
+from solver_core.lagrange.kernels import warm_up  # noqa: E402
 from solver_core.plan import assemble_schedule  # noqa: E402
 from solver_core.scenarios import SCENARIOS  # noqa: E402
 from solver_core.schedule import Status, TerminationCondition  # noqa: E402
@@ -84,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args(argv)
+    warm_up()  # the compiled kernels loaded once here, not inside each timed solve (as the service's worker)
     rows = []
     for n in args.cars:
         runs = [measure(args.network, n, args.seed) for _ in range(args.repeats)]

@@ -33,6 +33,7 @@ sys.path.insert(0, str(ROOT))
 
 from solver_core.check import check_schedule  # noqa: E402
 from solver_core.deadline import DeadlineExceeded, call_with_deadline  # noqa: E402
+from solver_core.lagrange.kernels import warm_up  # noqa: E402
 from solver_core.problem import Problem  # noqa: E402
 from solver_core.scenarios import SCENARIOS  # noqa: E402
 from solver_core.schedule import COST_TERMS, Mode, Schedule  # noqa: E402
@@ -135,6 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--warm-cars", type=int, default=1000)
     ap.add_argument("--out", default=str(OUT))
     args = ap.parse_args(argv)
+    warm_up()  # the compiled kernels loaded once here, not inside each timed solve (as the service's worker)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [(net, n, solver) for net in args.networks for n in args.cars for solver in args.solvers

@@ -194,6 +194,22 @@ class Discretisation:
     def station_nodes(self) -> list[int]:
         return [i for i, n in enumerate(self.network.nodes) if n.station is not None]
 
+    @cached_property
+    def fewest_steps(self) -> np.ndarray:
+        """(N, N): the fewest driving steps from node a to node b (inf where b cannot be reached); no
+        car can be at b earlier than that after leaving a."""
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import dijkstra
+
+        N = len(self.network.nodes)
+        key = self.edge_tail * N + self.edge_head
+        order = np.lexsort((self.edge_steps, key))  # parallel edges: the shortest first
+        first = np.ones(order.size, dtype=bool)
+        first[1:] = key[order][1:] != key[order][:-1]
+        e = order[first]
+        g = csr_matrix((self.edge_steps[e].astype(float), (self.edge_tail[e], self.edge_head[e])), shape=(N, N))
+        return dijkstra(g, directed=True)
+
 
 def _unserved(setup: CarSetup, reason: str) -> CarSetup:
     return replace(setup, unserved=reason)

@@ -44,19 +44,49 @@ def test_kernel_matches_numpy_reference(data_dir, make, dtype) -> None:  # type:
     eng = _engine(p, dtype, seed=1)
     eng.backward(reference=True)
     ref = _tensors(eng)
+    ref_values = eng.car_values()
+    ref_plan = eng.simulate(capacity=True, record=True)
     for blk in eng.blocks:
-        blk.V[:] = -1.0  # the kernel must write every state it reads back
+        blk.V[:] = -1.0  # the kernel must write every state a car can be in
         blk.V[:, :, : blk.P] = np.inf
         blk.V[:, :, blk.P + blk.L1:] = np.inf
     eng.backward()
     got = _tensors(eng)
-    assert any(np.isfinite(r).sum() > 0 for r in ref)
+    # the states no car can reach (before the node's first step) are skipped, the rest agree
+    reachable = np.arange(eng.H + 1)[:, None] >= eng.first_step[None, :]
+    assert 0 < reachable.sum() < reachable.size
+    assert any(np.isfinite(r[reachable]).sum() > 0 for r in ref)
     for r, g in zip(ref, got, strict=True):
-        np.testing.assert_array_equal(r, g)
+        np.testing.assert_array_equal(r[reachable], g[reachable])
+    # so the cars' values (the bound) and their walks (the plans) are the same
+    np.testing.assert_array_equal(eng.car_values(), ref_values)
+    plan = eng.simulate(capacity=True, record=True)
+    assert plan.cost == ref_plan.cost
     # the waited-steps tensors (waiting priced by slice, into the next slice)
     ref_w = eng.backward_waited(3, reference=True)
     got_w = eng.backward_waited(3)
     for rs, gs in zip(ref_w, got_w, strict=True):
         for r, g in zip(rs, gs, strict=True):
-            np.testing.assert_array_equal(r, g)
+            np.testing.assert_array_equal(r[reachable], g[reachable])
         assert not np.array_equal(rs[0], rs[3])  # the slices differ: waiting is priced per slice
+
+
+def test_first_steps_are_the_fewest_driving_steps(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """An engine over one car: its start node from its start step, each other node no earlier than
+    the car can drive there (checked against networkx's shortest paths over the step counts)."""
+    import networkx as nx
+
+    p = irish(30, seed=5)
+    disc = Discretisation(p)
+    setups, _ = split_cars(disc)
+    s = next(x for x in setups if x.entry_edge is None and x.start_step > 0)
+    eng = Engine(disc, [s])
+    g = nx.DiGraph()
+    for e, (a, b) in enumerate(zip(disc.edge_tail.tolist(), disc.edge_head.tolist(), strict=True)):
+        w = int(disc.edge_steps[e])
+        if not g.has_edge(a, b) or g[a][b]["w"] > w:
+            g.add_edge(a, b, w=w)
+    dist = nx.single_source_dijkstra_path_length(g, s.start_node, weight="w")
+    for n in range(eng.N):
+        want = min(s.start_step + dist[n], eng.H) if n in dist else eng.H
+        assert eng.first_step[n] == want

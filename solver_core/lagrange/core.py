@@ -147,6 +147,7 @@ class Engine:
         self.w0 = np.array([s.car.waited_steps for s in setups], dtype=np.int64)
         self.entry_edge = np.array([-1 if s.entry_edge is None else s.entry_edge for s in setups], dtype=np.int64)
         self.entry_steps = np.array([s.entry_steps for s in setups], dtype=np.int64)
+        self.first_step = self._first_steps()
         # multipliers
         self.mu = np.full((E, H), self.w_cong)
         self.lam = np.zeros((self.st_all.size, H))
@@ -154,6 +155,17 @@ class Engine:
         self._cars_of_block = [np.flatnonzero(self.block_of == b) for b in range(len(self.blocks))]
 
     # ------------------------------------------------------------------ setup
+    def _first_steps(self) -> np.ndarray:
+        """Per node, the earliest step at which any of the engine's cars can be there (its start step
+        plus the fewest driving steps from its start node; H where none can). The backward pass skips
+        the states before it: no car's walk reaches them, and no state after it leads to one."""
+        H = self.H
+        if self.n_cars == 0:
+            return np.full(self.N, H, dtype=np.int64)
+        starts = np.unique(np.stack([self.start_node, self.start_step]), axis=1)
+        reach = starts[1][:, None] + self.disc.fewest_steps[starts[0]]
+        return np.minimum(reach.min(axis=0), H).astype(np.int64)
+
     def _edge_slots(self, out: list[list[int]]) -> None:
         """Edge order for the min over out-edges without `reduceat`: nodes sorted by out-degree
         (descending) as `out_nodes`; slot j lists the j-th out-edge of the first `slot_count[j]` of
@@ -261,7 +273,7 @@ class Engine:
             self._backward_block_numpy(blk, V, pi, dc[self.perm], chc, after_wait)
             return
         backward_layers(V, after_wait, pi, chc, self.ch_row, blk.gain, self.out_pad, self.tau, self.head, blk.cons,
-                        dc, blk.dest, blk.arr, blk.lmin, blk.P, blk.L1, self.H)
+                        dc, blk.dest, blk.arr, self.first_step, blk.lmin, blk.P, blk.L1, self.H)
 
     def _backward_block_numpy(self, blk: Block, V: np.ndarray, pi: np.ndarray, dc: np.ndarray, chc: np.ndarray,
                               after_wait: np.ndarray) -> None:

@@ -125,16 +125,19 @@ def _replan(eng: Engine, grp: _Group, others: SimResult, wait_price: float) -> n
 
 def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, batch: int = 1_000_000,
             enough: Callable[[float], bool] | None = None) -> tuple[SimResult, int]:
-    """Sweeps of group re-planning on `plan` until no group improves, `deadline`, or `enough(cost)`
-    (told each new cost) says stop; returns (plan, accepted re-plans)."""
+    """Sweeps of group re-planning on `plan` until no group improves, `deadline` (no group is started
+    that would end past it, judged by the last one's time), or `enough(cost)` (told each new cost)
+    says stop; returns (plan, accepted re-plans)."""
     rows = plan_rows(plan)
     cur = evaluate(eng, rows, np.arange(eng.n_cars))
     groups = _groups(eng, batch, cur.W)
     accepted = 0
+    last = 0.0  # seconds the last group took
     for _ in range(max_sweeps):
         gained = False
         for grp in sorted(groups, key=lambda g: -float(cur.W[g.cars].sum())):
-            if time.perf_counter() > deadline or (enough is not None and enough(cur.cost)):
+            started = time.perf_counter()
+            if started + last > deadline or (enough is not None and enough(cur.cost)):
                 return cur, accepted
             mine = np.isin(rows[:, 0], grp.cars)
             own = evaluate(eng, rows[mine], grp.cars)
@@ -150,6 +153,7 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
                     accepted += 1
                     gained = True
                     break
+            last = time.perf_counter() - started
         if not gained:
             break
     return cur, accepted

@@ -15,19 +15,23 @@ from numba import njit
 @njit(cache=True, nogil=True)
 def backward_layers(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, chc: np.ndarray, ch_row: np.ndarray,
                     gain: np.ndarray, out_pad: np.ndarray, tau: np.ndarray, head: np.ndarray, cons: np.ndarray,
-                    dc: np.ndarray, dest: np.ndarray, arr: np.ndarray, lmin: int, P: int, L1: int,
-                    H: int) -> None:  # pragma: no cover - compiled
+                    dc: np.ndarray, dest: np.ndarray, arr: np.ndarray, first_step: np.ndarray, lmin: int, P: int,
+                    L1: int, H: int) -> None:  # pragma: no cover - compiled
     """Fill V[k, n, P + l, g] for k = H-1..0 (V[H] set by the caller): the cheapest of waiting (cost
     pi[g], into `after_wait[k+1]`), charging d levels at a station (chc[row, k, d], into V[k+1] d
     levels up, where the station gains d at level l) and driving an out-edge e (dc[e, k], into
     V[min(k+tau_e, H)] at l - cons_e); INF below lmin, 0 at the group's destination from its arrival
-    level. Levels outside 0..L1-1 are the INF padding of V's level axis."""
+    level. Levels outside 0..L1-1 are the INF padding of V's level axis. States (k, n) with
+    k < first_step[n] are left as they are: no car can be there, and a state that one can be in only
+    leads to such states (first_step[head] <= first_step[n] + tau_e)."""
     N = V.shape[1]
     G = V.shape[3]
     Dmax = chc.shape[2] - 1
     best = np.empty(G, dtype=V.dtype)
     for k in range(H - 1, -1, -1):
         for n in range(N):
+            if k < first_step[n]:
+                continue
             s = ch_row[n]
             for l in range(L1):
                 li = P + l
@@ -68,4 +72,4 @@ def warm_up() -> None:
         V[1, 0, 1, 0] = 0.0
         backward_layers(V, V, np.zeros(1, f), np.zeros((0, 1, 1), f), np.full(1, -1, i64), np.zeros((1, 1), i64),
                         np.full((1, 1), -1, i64), np.ones(0, i64), np.zeros(0, i64), np.zeros(0, i64),
-                        np.zeros((0, 1), f), np.zeros(1, i64), np.zeros(1, i64), 0, 1, 1, 1)
+                        np.zeros((0, 1), f), np.zeros(1, i64), np.zeros(1, i64), np.zeros(1, i64), 0, 1, 1, 1)

@@ -120,13 +120,15 @@ def ruin_recreate(eng: Engine, plan: SimResult, deadline: float, *, seed: int = 
     """Large-neighbourhood search: take 1 to `max_cars` cars that charge or wait at one station
     (drawn at random, seeded), put them back one by one in a random order by their waited DP, keep
     the result if the true aggregate cost falls and every station stays within capacity; until
-    `deadline` or `enough(cost)` (told each new cost) says stop. Returns (plan, accepted moves)."""
+    `deadline` (no move is started that would end past it, judged by the last one's time) or
+    `enough(cost)` (told each new cost) says stop. Returns (plan, accepted moves)."""
     rng = np.random.default_rng(seed)
     rows = plan_rows(plan)
     cur = evaluate(eng, rows, np.arange(eng.n_cars))
     cap_ok = eng.S_all[:, None]
     accepted = 0
-    while time.perf_counter() < deadline and not (enough is not None and enough(cur.cost)):
+    last = 0.0  # seconds the last move took
+    while (started := time.perf_counter()) + last < deadline and not (enough is not None and enough(cur.cost)):
         at_station = np.isin(rows[:, 2], (K_CHARGE, K_WAIT)) & (eng.st_row[rows[:, 4]] >= 0)
         if not at_station.any():
             break
@@ -140,4 +142,5 @@ def ruin_recreate(eng: Engine, plan: SimResult, deadline: float, *, seed: int = 
             cand.decisions = [tuple(rows.T.copy())]
             cur = cand
             accepted += 1
+        last = time.perf_counter() - started
     return cur, accepted
