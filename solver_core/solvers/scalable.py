@@ -55,6 +55,9 @@ INTEGER_SHARE = 0.3
 #: Waited steps the column generation's pricing DP tracks exactly (its cost grows with it; 4 gave the
 #: bound of 8 on Irish 100 cars).
 COLGEN_WAIT_CAP = 4
+#: Memory the waited-steps DP's value tensors may take (COLGEN_WAIT_CAP + 1 copies of the engine's);
+#: beyond it the stronger bound is not tried.
+WAITED_MAX_BYTES = 4e9
 #: First Polyak step factor (halved after 3 iterations without a better bound).
 FIRST_STEP = 1.0
 #: Capacity-aware primal simulations run every this many price iterations (the search does better).
@@ -269,9 +272,13 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     bound with waiting priced per plan: column generation where two of its iterations fit, else one
     waited-steps DP at the best prices where that fits (only its own time is taken from the price
     iterations), else nothing."""
-    waited_cost = 1.2 * (COLGEN_WAIT_CAP + 1) * dual.per_backward  # cap + 1 backward passes and copies
+    waited_cost = 1.2 * (COLGEN_WAIT_CAP + 1) * dual.per_backward  # cap + 1 backward passes
     colgen_cost = waited_cost + 2 * dual.per_iter  # and the master LP, the columns and the walks
     mode = "colgen" if 2 * colgen_cost <= window else "waited" if waited_cost <= window else ""
+    slices_bytes = (COLGEN_WAIT_CAP + 1) * sum(blk.V.nbytes for blk in eng.blocks)
+    if slices_bytes > WAITED_MAX_BYTES:
+        mode = ""
+        notes.append(f"no bound with waiting priced per path: its value tensors would take {slices_bytes / 1e9:.1f} GB")
     reserve = window if mode == "colgen" else waited_cost if mode == "waited" else 0.0
     first_lower = best.lower
     _dual_loop(eng, best, dual, dual_end - reserve, target_gap, max_iterations)
