@@ -251,3 +251,20 @@ def test_parallel_search_inside_a_forked_child(data_dir) -> None:  # type: ignor
     _valid(p, s)
     assert not any("gave no plan" in n for n in s.notes)
     assert any("local search accepted" in n and " 0 group re-plans" not in n for n in s.notes)
+
+
+def test_warm_start_prices_waiting_per_path_at_once(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """A warm solve takes the bound with waiting priced per path at the previous tick's prices before
+    it searches; the stated bound is at least that one, and the schedule is valid."""
+    import re
+
+    from solver_core.rhc import advance
+
+    p0 = irish(400, seed=3)
+    s0, ws = solve_scalable_state(p0, time_limit=4)
+    p1 = advance(p0, s0, 1)
+    s1 = solve_scalable(p1, time_limit=4, warm_start=ws.shifted(1), target_gap=1e-4)
+    _valid(p1, s1)
+    note = next(n for n in s1.notes if n.startswith("warm start: waiting priced per path"))
+    early = float(re.findall(r"bound ([\d.]+) \(price iterations", note)[0])
+    assert s1.bound is not None and s1.bound >= early - 1e-6 * abs(early)

@@ -220,6 +220,10 @@ class _Dual:
     stall: int = 0
     per_iter: float = 0.0
     per_backward: float = 0.0  # of the backward pass alone
+    #: the price iterations' own best value and its prices (the certified bound may be higher: the
+    #: waited-steps DP's); their step size and stall count follow this one
+    lower: float = -np.inf
+    prices: tuple[np.ndarray, np.ndarray, list[np.ndarray]] | None = None
     pending: tuple[float, bool, np.ndarray, np.ndarray, np.ndarray] | None = None  # lower, improved, v*, U*, W*
 
 
@@ -254,9 +258,11 @@ def _dual_loop(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_ga
         dual.per_backward = tb if dual.per_backward == 0.0 else 0.5 * (dual.per_backward + tb)
         sub, vs, us, wst = eng.sub_values()
         lower = eng.lower_bound(eng.car_values(), sub)
-        improved = not np.isfinite(best.lower) or lower > best.lower + 1e-9 * max(1.0, abs(best.lower))
+        improved = not np.isfinite(dual.lower) or lower > dual.lower + 1e-9 * max(1.0, abs(dual.lower))
         if improved:
-            best.set_lower(lower, (eng.mu.copy(), eng.lam.copy(), [p.copy() for p in eng.pi]))
+            dual.lower, dual.prices = lower, (eng.mu.copy(), eng.lam.copy(), [p.copy() for p in eng.pi])
+            if lower > best.lower:
+                best.set_lower(lower, dual.prices)
         if best.iterations % PRIMAL_EVERY == 0:
             for true_wait in (False, True):  # two cheap primal variants per price vector, keep the best
                 _offer(best, eng.simulate(capacity=True, record=True, true_wait=true_wait))
@@ -264,6 +270,30 @@ def _dual_loop(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_ga
         dual.pending = (lower, improved, vs, us, wst)
         now = time.perf_counter()
         dual.per_iter = now - t if dual.per_iter == 0.0 else 0.5 * (dual.per_iter + now - t)
+
+
+def _waited_fits(eng: Engine, notes: list[str]) -> bool:
+    """Whether the waited-steps DP's tensors fit in `WAITED_MAX_BYTES` (a note says when not)."""
+    slices_bytes = (COLGEN_WAIT_CAP + 1) * sum(blk.V.nbytes for blk in eng.blocks)
+    if slices_bytes <= WAITED_MAX_BYTES:
+        return True
+    notes.append(f"no bound with waiting priced per path: its value tensors would take {slices_bytes / 1e9:.1f} GB")
+    return False
+
+
+def _warm_waited_bound(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_gap: float,
+                       notes: list[str]) -> None:
+    """On a warm start the previous tick's prices are good from the start: the bound with waiting
+    priced per path is taken at them at once (where it takes at most a quarter of the time left), so a
+    warm solve can stop as soon as its plan is within the target."""
+    cost = 1.2 * (COLGEN_WAIT_CAP + 1) * dual.per_backward
+    if _gap(best) <= target_gap or cost > 0.25 * (deadline - time.perf_counter()) or not _waited_fits(eng, notes):
+        return
+    lower = waited_bound(eng, COLGEN_WAIT_CAP)[0]  # the engine's own tensors stay (the pending step's)
+    notes.append(f"warm start: waiting priced per path at the previous prices: bound {lower:.2f} "
+                 f"(price iterations {dual.lower:.2f})")
+    if lower > best.lower:
+        best.set_lower(lower, (eng.mu.copy(), eng.lam.copy(), [p.copy() for p in eng.pi]))
 
 
 def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult, dual_end: float,
@@ -275,27 +305,25 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     waited_cost = 1.2 * (COLGEN_WAIT_CAP + 1) * dual.per_backward  # cap + 1 backward passes
     colgen_cost = waited_cost + 2 * dual.per_iter  # and the master LP, the columns and the walks
     mode = "colgen" if 2 * colgen_cost <= window else "waited" if waited_cost <= window else ""
-    slices_bytes = (COLGEN_WAIT_CAP + 1) * sum(blk.V.nbytes for blk in eng.blocks)
-    if slices_bytes > WAITED_MAX_BYTES:
+    if mode and not _waited_fits(eng, notes):
         mode = ""
-        notes.append(f"no bound with waiting priced per path: its value tensors would take {slices_bytes / 1e9:.1f} GB")
     reserve = window if mode == "colgen" else waited_cost if mode == "waited" else 0.0
-    first_lower = best.lower
+    first_lower = dual.lower
     _dual_loop(eng, best, dual, dual_end - reserve, target_gap, max_iterations)
-    if mode == "waited" and best.lower <= first_lower:
+    if mode == "waited" and dual.lower <= first_lower:
         # still at the starting prices, where no car waits and pricing waiting per path gains nothing
         _dual_loop(eng, best, dual, dual_end, target_gap, max_iterations)
         return
-    if not mode or _gap(best) <= target_gap or best.sim is None or best.prices is None:
+    if not mode or _gap(best) <= target_gap or best.sim is None or dual.prices is None:
         return
-    center = (best.prices[0].copy(), best.prices[1].copy())
+    center = (dual.prices[0].copy(), dual.prices[1].copy())
     if mode == "colgen":
         cg = refine_bound(eng, [plan_rows(best.sim), plan_rows(selfish)], center, dual_end, cap=COLGEN_WAIT_CAP,
                           first_estimate=colgen_cost, integer_seconds=INTEGER_SHARE * window)
         lower, prices = cg.lower, cg.prices
         if cg.iterations:
             notes.append(f"column generation: {cg.iterations} iterations, {cg.columns} plans, bound {lower:.2f} "
-                         f"(price iterations {best.lower:.2f})" + (", converged" if cg.converged else ""))
+                         f"(price iterations {dual.lower:.2f})" + (", converged" if cg.converged else ""))
         if cg.plan is not None:
             chosen = evaluate(eng, cg.plan, np.arange(eng.n_cars))
             if (chosen.U - eng.S_all[:, None]).max(initial=0) <= 0:  # within capacity by construction
@@ -306,11 +334,11 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         lower = waited_bound(eng, COLGEN_WAIT_CAP)[0]
         prices = center
         notes.append(f"waiting priced per path at the best prices: bound {lower:.2f} (price iterations "
-                     f"{best.lower:.2f})")
+                     f"{dual.lower:.2f})")
     if prices is not None and lower > best.lower:
         best.set_lower(lower, (prices[0].copy(), prices[1].copy(), [p.copy() for p in eng.pi]))
-    # the price iterations go on from the best prices (the engine's value tensors are the DP's)
-    eng.mu, eng.lam = best.prices[0].copy(), best.prices[1].copy()
+    # the price iterations go on from their best prices (the engine's value tensors are the DP's)
+    eng.mu, eng.lam = dual.prices[0].copy(), dual.prices[1].copy()
     dual.pending = None
 
 
@@ -376,6 +404,8 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
     dual = _Dual(init_prices=warm_start is None, theta=FIRST_STEP)
     # a first bound at the starting prices (a warm start's are good: the search may stop at once)
     _dual_loop(eng, best, dual, deadline, target_gap, 1)
+    if warm_start is not None:
+        _warm_waited_bound(eng, best, dual, deadline, target_gap, notes)
     remaining = deadline - time.perf_counter()
     if parallel is None:
         parallel = can_fork()

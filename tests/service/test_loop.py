@@ -121,6 +121,7 @@ def test_loop_worker_warm_starts_consecutive_ticks(data_dir: Any) -> None:
         p1 = advance(p0, s0, 1)
         s1 = loop_w.solve(p1, "auto", 3.0, 60.0)
         assert any("warm start:" in n for n in s1.notes) and not any("warm start:" in n for n in s0.notes)
+        assert not any("gave no plan" in n for n in s0.notes + s1.notes)  # the search child forked from the worker
         oneshot.solve(p0, "auto", 3.0, 60.0)
         s1_cold = oneshot.solve(p1, "auto", 3.0, 60.0)
         assert not any("warm start:" in n for n in s1_cold.notes)
