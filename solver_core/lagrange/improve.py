@@ -61,6 +61,11 @@ def evaluate(eng: Engine, rows: np.ndarray, cars: np.ndarray) -> SimResult:
     return res
 
 
+#: Memory the groups' own engines may keep between sweeps (each holds a value tensor of the whole
+#: network; rebuilding one costs about a millisecond, 10 MB each on Chicago-Sketch).
+SUB_ENGINE_BYTES = 256e6
+
+
 def _wait_price(eng: Engine, waited: np.ndarray) -> float:
     """One waiting step's true increment w(2W+1), averaged over cars that have waited `waited` steps."""
     return eng.w_wait * (1.0 + 2.0 * float(waited.mean()))
@@ -133,6 +138,7 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
     groups = _groups(eng, batch, cur.W)
     accepted = 0
     last = 0.0  # seconds the last group took
+    kept_bytes = 0  # value tensors of the groups' engines kept between sweeps
     for _ in range(max_sweeps):
         gained = False
         for grp in sorted(groups, key=lambda g: -float(cur.W[g.cars].sum())):
@@ -153,6 +159,12 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
                     accepted += 1
                     gained = True
                     break
+            if grp.sub is not None:  # kept for the next sweep while the kept engines stay small
+                held = sum(blk.V.nbytes for blk in grp.sub.blocks)
+                if kept_bytes + held > SUB_ENGINE_BYTES:
+                    grp.sub = None
+                else:
+                    kept_bytes += held
             last = time.perf_counter() - started
         if not gained:
             break
