@@ -71,13 +71,17 @@ class Forked:
         except EOFError as exc:
             raise RuntimeError("solver process died without an answer") from exc
         finally:
-            if self._proc.is_alive():
-                os.kill(self._proc.pid, signal.SIGKILL)
-            self._proc.join(5)
-            self._conn.close()
+            self.close()
         if tag == "error":
             raise RuntimeError(payload)
         return payload
+
+    def close(self) -> None:
+        """Kill the child if it still runs (its answer, if any, is dropped); safe to call again."""
+        if self._proc.is_alive():
+            os.kill(self._proc.pid, signal.SIGKILL)
+        self._proc.join(5)
+        self._conn.close()
 
 
 def call_with_deadline(fn: Callable[[], Any], seconds: float) -> Any:

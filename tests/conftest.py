@@ -13,6 +13,16 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels() -> None:
+    """Compile the numba kernels once, before any test spawns a solver worker: on a fresh checkout
+    the workers of the first service tests would otherwise compile them at once, each inside its
+    start-up (a loop not yet elected leader in its test's time)."""
+    from solver_core.lagrange.kernels import warm_up
+
+    warm_up()
+
+
 @pytest.fixture(scope="session")
 def example_problem() -> Problem:
     return load_problem_json(ROOT / "solver_core" / "data" / "example.json")

@@ -268,3 +268,19 @@ def test_warm_start_prices_waiting_per_path_at_once(data_dir) -> None:  # type: 
     note = next(n for n in s1.notes if n.startswith("warm start: waiting priced per path"))
     early = float(re.findall(r"bound ([\d.]+) \(price iterations", note)[0])
     assert s1.bound is not None and s1.bound >= early - 1e-6 * abs(early)
+
+
+def test_failed_price_iterations_leave_no_search_child(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The search child is not daemonic: when the price iterations raise, it is killed, not left
+    running (a process's exit would wait for it)."""
+    import multiprocessing as mp
+
+    from solver_core.solvers import scalable
+
+    def broken(*args, **kw):  # type: ignore[no-untyped-def]
+        raise ValueError("prices broke")
+
+    monkeypatch.setattr(scalable, "_bound_refinement", broken)
+    with pytest.raises(ValueError, match="prices broke"):
+        solve_scalable_state(irish(300, seed=2), time_limit=3, parallel=True)
+    assert mp.active_children() == []

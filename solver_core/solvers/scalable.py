@@ -415,9 +415,13 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
         start, shared = best.sim, best.shared
         child = Forked(lambda: _search(eng, start, deadline - CHILD_MARGIN * remaining,
                                        _enough(target_gap, shared), last=True))
-        _bound_refinement(eng, best, dual, selfish, deadline, COLGEN_SHARE * remaining, target_gap,
-                          max_iterations, notes)
-        _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)
+        try:
+            _bound_refinement(eng, best, dual, selfish, deadline, COLGEN_SHARE * remaining, target_gap,
+                              max_iterations, notes)
+            _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)
+        except BaseException:
+            child.close()  # not left running (it is not daemonic) when the price iterations fail
+            raise
         try:
             rows, accepted, lns_accepted = child.result(deadline - time.perf_counter() + CHILD_GRACE * remaining)
             _offer(best, evaluate(eng, rows, np.arange(eng.n_cars)))

@@ -63,7 +63,9 @@ def reset_pg(url: str) -> None:
     eng.dispose()
 
 
-def wait_leader(app: Any, timeout: float = 30.0) -> None:
+def wait_leader(app: Any, timeout: float = 90.0) -> None:
+    """Until the app's loop is leader: elected, and its worker spawned and its solvers imported (a
+    busy 2-core machine has taken over 30 s for the two workers of an app)."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         if app.state.loop.leader:
