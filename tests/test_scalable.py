@@ -266,7 +266,10 @@ def test_warm_start_prices_waiting_per_path_at_once(data_dir) -> None:  # type: 
     s1 = solve_scalable(p1, time_limit=4, warm_start=ws.shifted(1), target_gap=1e-4)
     _valid(p1, s1)
     note = next(n for n in s1.notes if n.startswith("warm start: waiting priced per path"))
-    early = float(re.findall(r"bound ([\d.]+) \(price iterations", note)[0])
+    early, plain = (float(x) for x in re.findall(r"bound ([\d.]+) \(price iterations ([\d.]+)\)", note)[0])
+    # it lifts the bound of the first price iteration at the same prices (measured 13663 against
+    # 13284-13494; not implied: beyond the 4 waited steps priced exactly, waiting is underpriced)
+    assert early > plain
     assert s1.bound is not None and s1.bound >= early - 1e-6 * abs(early)
 
 

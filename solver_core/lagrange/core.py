@@ -57,7 +57,6 @@ class Block:
     base_rows: np.ndarray = field(repr=False, default=None)  # (E_sorted, L1)
     gmask: list[np.ndarray] = field(repr=False, default_factory=list)  # per d: (S, L1, 1) 0/inf
     cc: np.ndarray = field(repr=False, default=None)  # (S, H, Dmax+1) charge cost of d levels
-    dest_flat: np.ndarray = field(repr=False, default=None)
     dest: np.ndarray = field(repr=False, default=None)  # (G,) destination node per group
     arr: np.ndarray = field(repr=False, default=None)  # (G,) arrival level per group
 
@@ -201,11 +200,6 @@ class Engine:
             cached = self._vehicle_arrays(blk)
             disc.engine_arrays[key] = cached
         blk.base_rows, blk.gmask, blk.cc = cached
-        flat = []
-        for g, (dest, arr) in enumerate(blk.keys):
-            ls = np.arange(arr, L1)
-            flat.append((dest * L1 + ls) * G + g)
-        blk.dest_flat = np.concatenate(flat)
         blk.dest = np.array([d for d, _ in blk.keys], dtype=np.int64)
         blk.arr = np.array([a for _, a in blk.keys], dtype=np.int64)
 
@@ -286,6 +280,9 @@ class Engine:
         tau_s = self.tau[self.perm]
         E = tau_s.size
         layer_rows = N * Lp
+        # each group's destination states from its arrival level, as flat indices into a layer
+        at_dest = np.concatenate([(d * L1 + np.arange(a, L1)) * G + g
+                                  for g, (d, a) in enumerate(zip(blk.dest.tolist(), blk.arr.tolist(), strict=True))])
         for k in range(H - 1, -1, -1):
             Vk = after_wait[k + 1, :, P: P + L1, :] + pi[None, None, :]
             if st.size and blk.Dmax:
@@ -305,7 +302,7 @@ class Engine:
                     np.minimum(D[:c], X[a: a + c], out=D[:c])
                 Vk[self.out_nodes] = np.minimum(Vk[self.out_nodes], D)
             Vk[:, : blk.lmin, :] = INF
-            Vk.reshape(-1)[blk.dest_flat] = 0.0
+            Vk.reshape(-1)[at_dest] = 0.0
             V[k, :, P: P + L1, :] = Vk
 
     def backward_waited(self, cap: int, *, reference: bool = False) -> list[list[np.ndarray]]:

@@ -61,6 +61,11 @@ def evaluate(eng: Engine, rows: np.ndarray, cars: np.ndarray) -> SimResult:
     return res
 
 
+def never(cost: float) -> bool:
+    """The stop rule that never stops a search early."""
+    return False
+
+
 #: Memory the groups' own engines may keep between sweeps (each holds a value tensor of the whole
 #: network; rebuilding one costs about a millisecond, 10 MB each on Chicago-Sketch).
 SUB_ENGINE_BYTES = 256e6
@@ -129,7 +134,7 @@ def _replan(eng: Engine, grp: _Group, others: SimResult, wait_price: float) -> n
 
 
 def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, batch: int = 1_000_000,
-            enough: Callable[[float], bool] | None = None) -> tuple[SimResult, int]:
+            enough: Callable[[float], bool] = never) -> tuple[SimResult, int]:
     """Sweeps of group re-planning on `plan` until no group improves, `deadline` (no group is started
     that would end past it, judged by the last one's time), or `enough(cost)` (told each new cost)
     says stop; returns (plan, accepted re-plans)."""
@@ -143,8 +148,9 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
         gained = False
         for grp in sorted(groups, key=lambda g: -float(cur.W[g.cars].sum())):
             started = time.perf_counter()
-            if started + last > deadline or (enough is not None and enough(cur.cost)):
+            if started + last > deadline or enough(cur.cost):
                 return cur, accepted
+            fresh = grp.sub is None
             mine = np.isin(rows[:, 0], grp.cars)
             own = evaluate(eng, rows[mine], grp.cars)
             others = others_of(cur, own)
@@ -159,7 +165,7 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
                     accepted += 1
                     gained = True
                     break
-            if grp.sub is not None:  # kept for the next sweep while the kept engines stay small
+            if fresh and grp.sub is not None:  # kept for the next sweeps while the kept engines stay small
                 held = sum(blk.V.nbytes for blk in grp.sub.blocks)
                 if kept_bytes + held > SUB_ENGINE_BYTES:
                     grp.sub = None

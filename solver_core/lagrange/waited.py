@@ -18,7 +18,7 @@ from collections.abc import Callable
 import numpy as np
 
 from solver_core.lagrange.core import K_ARRIVE, K_CHARGE, K_DRIVE, K_END, K_WAIT, Engine, SimResult
-from solver_core.lagrange.improve import combined, evaluate, others_of, plan_rows, set_marginal_prices
+from solver_core.lagrange.improve import combined, evaluate, never, others_of, plan_rows, set_marginal_prices
 
 #: Waited steps tracked exactly; beyond it each further step is priced at the cap's increment.
 WAIT_CAP = 16
@@ -116,7 +116,7 @@ def _reinsert(eng: Engine, cur: SimResult, rows: np.ndarray, order: np.ndarray,
 
 
 def ruin_recreate(eng: Engine, plan: SimResult, deadline: float, *, seed: int = 0, max_cars: int = 4,
-                  enough: Callable[[float], bool] | None = None) -> tuple[SimResult, int]:
+                  enough: Callable[[float], bool] = never) -> tuple[SimResult, int]:
     """Large-neighbourhood search: take 1 to `max_cars` cars that charge or wait at one station
     (drawn at random, seeded), put them back one by one in a random order by their waited DP, keep
     the result if the true aggregate cost falls and every station stays within capacity; until
@@ -128,7 +128,7 @@ def ruin_recreate(eng: Engine, plan: SimResult, deadline: float, *, seed: int = 
     cap_ok = eng.S_all[:, None]
     accepted = 0
     last = 0.0  # seconds the last move took
-    while (started := time.perf_counter()) + last < deadline and not (enough is not None and enough(cur.cost)):
+    while (started := time.perf_counter()) + last < deadline and not enough(cur.cost):
         at_station = np.isin(rows[:, 2], (K_CHARGE, K_WAIT)) & (eng.st_row[rows[:, 4]] >= 0)
         if not at_station.any():
             break

@@ -150,18 +150,17 @@ class _Best:
     lower: float = -np.inf
     iterations: int = 0
     prices: tuple[np.ndarray, np.ndarray, list[np.ndarray]] | None = None  # (mu, lam, pi) of `lower`
-    #: with the search in a child process: [the child's best cost, this process's best bound and best
-    #: cost], in shared memory
-    shared: Any = None
+    #: [the search's best cost, the best bound, the best plan's cost]: what the search's stop rule
+    #: (`_enough`) reads; in shared memory while the search runs in a child process
+    shared: Any = field(default_factory=lambda: [np.inf, -np.inf, np.inf])
 
     def target(self) -> float:
         """The cheapest plan cost known here or in the searching child (the Polyak target and the gap)."""
-        return self.upper if self.shared is None else min(self.upper, self.shared[0])
+        return min(self.upper, self.shared[0])
 
     def set_lower(self, lower: float, prices: tuple[np.ndarray, np.ndarray, list[np.ndarray]]) -> None:
         self.lower, self.prices = lower, prices
-        if self.shared is not None:
-            self.shared[1] = lower
+        self.shared[1] = lower
 
 
 def _init_prices_from(eng: Engine, sim: SimResult) -> None:
@@ -200,8 +199,7 @@ def _offer(best: _Best, sim: SimResult) -> None:
     """Keep `sim` if it is the cheapest plan so far."""
     if sim.cost < best.upper:
         best.upper, best.sim = sim.cost, sim
-        if best.shared is not None:
-            best.shared[2] = sim.cost
+        best.shared[2] = sim.cost
 
 
 def _gap(best: _Best) -> float:
@@ -272,6 +270,11 @@ def _dual_loop(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_ga
         dual.per_iter = now - t if dual.per_iter == 0.0 else 0.5 * (dual.per_iter + now - t)
 
 
+def _waited_cost(dual: _Dual) -> float:
+    """Expected seconds of the waited-steps DP: COLGEN_WAIT_CAP + 1 backward passes, with a margin."""
+    return 1.2 * (COLGEN_WAIT_CAP + 1) * dual.per_backward
+
+
 def _waited_fits(eng: Engine, notes: list[str]) -> bool:
     """Whether the waited-steps DP's tensors fit in `WAITED_MAX_BYTES` (a note says when not)."""
     slices_bytes = (COLGEN_WAIT_CAP + 1) * sum(blk.V.nbytes for blk in eng.blocks)
@@ -286,8 +289,8 @@ def _warm_waited_bound(eng: Engine, best: _Best, dual: _Dual, deadline: float, t
     """On a warm start the previous tick's prices are good from the start: the bound with waiting
     priced per path is taken at them at once (where it takes at most a quarter of the time left), so a
     warm solve can stop as soon as its plan is within the target."""
-    cost = 1.2 * (COLGEN_WAIT_CAP + 1) * dual.per_backward
-    if _gap(best) <= target_gap or cost > 0.25 * (deadline - time.perf_counter()) or not _waited_fits(eng, notes):
+    if (_gap(best) <= target_gap or _waited_cost(dual) > 0.25 * (deadline - time.perf_counter())
+            or not _waited_fits(eng, notes)):
         return
     lower = waited_bound(eng, COLGEN_WAIT_CAP)[0]  # the engine's own tensors stay (the pending step's)
     notes.append(f"warm start: waiting priced per path at the previous prices: bound {lower:.2f} "
@@ -302,7 +305,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     bound with waiting priced per plan: column generation where two of its iterations fit, else one
     waited-steps DP at the best prices where that fits (only its own time is taken from the price
     iterations), else nothing."""
-    waited_cost = 1.2 * (COLGEN_WAIT_CAP + 1) * dual.per_backward  # cap + 1 backward passes
+    waited_cost = _waited_cost(dual)
     colgen_cost = waited_cost + 2 * dual.per_iter  # and the master LP, the columns and the walks
     mode = "colgen" if 2 * colgen_cost <= window else "waited" if waited_cost <= window else ""
     if mode and not _waited_fits(eng, notes):
@@ -343,8 +346,8 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
 
 
 def _enough(target_gap: float, shared: Any) -> Callable[[float], bool]:
-    """The searching child's stop rule: it publishes each better cost in `shared[0]` and stops once that
-    or the parent's plan (`shared[2]`) is within `target_gap` of the parent's bound (`shared[1]`)."""
+    """The search's stop rule (`_Best.shared`): it publishes each better cost in `shared[0]` and stops
+    once that or the best plan (`shared[2]`) is within `target_gap` of the best bound (`shared[1]`)."""
     def enough(cost: float) -> bool:
         shared[0] = min(shared[0], cost)
         return target_gap >= 1 or min(cost, shared[2]) <= shared[1] / (1.0 - target_gap)
@@ -411,7 +414,7 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
         parallel = can_fork()
     if parallel and _gap(best) > target_gap and best.sim is not None:
         # the search in a child process on the other core, the prices here, each for the whole budget
-        best.shared = mp.get_context("fork").Array("d", [np.inf, best.lower, best.upper], lock=False)
+        best.shared = mp.get_context("fork").Array("d", best.shared, lock=False)
         start, shared = best.sim, best.shared
         child = Forked(lambda: _search(eng, start, deadline - CHILD_MARGIN * remaining,
                                        _enough(target_gap, shared), last=True))
@@ -429,17 +432,14 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
             accepted = lns_accepted = 0
             notes.append(f"the local search's process gave no plan ({str(exc).splitlines()[0]}): "
                          "the plan is the price iterations' best")
-        best.shared = None
+        best.shared = [np.inf, best.lower, best.upper]  # a lost child's costs are no plan here
     else:
         # one process: a first share of the search before the prices (a good plan makes a good
         # Polyak target), the price iterations and the stronger bound, the rest of the search
-        def enough(cost: float) -> bool:
-            return cost <= best.lower / (1.0 - target_gap) if target_gap < 1 else True
-
         def search(until: float, *, last: bool = False) -> tuple[int, int]:
             if _gap(best) <= target_gap or best.sim is None:
                 return 0, 0
-            rows, n_acc, n_lns = _search(eng, best.sim, until, enough, last=last)
+            rows, n_acc, n_lns = _search(eng, best.sim, until, _enough(target_gap, best.shared), last=last)
             _offer(best, evaluate(eng, rows, np.arange(eng.n_cars)))
             return n_acc, n_lns
 
