@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import pickle
 import signal
 import sys
 import time
@@ -82,6 +83,43 @@ class Forked:
             os.kill(self._proc.pid, signal.SIGKILL)
         self._proc.join(5)
         self._conn.close()
+
+
+class LatestValue:
+    """The last value a forked child posted, in shared memory made before the fork, so that the parent
+    still has it when the child overran and was killed. Two slots, written in turn: a post cut short
+    by the kill leaves the one before it readable. Read it only once the child has ended."""
+
+    def __init__(self, max_bytes: int) -> None:
+        ctx = mp.get_context("fork")
+        self._max = int(max_bytes)
+        self._head = ctx.RawArray("q", 4)  # per slot: payload length (-1 while written), post number
+        self._head[0] = self._head[2] = -1
+        self._data = ctx.RawArray("B", 2 * self._max)
+        self._posts = 0  # the posting process's own count
+
+    def post(self, value: Any) -> bool:
+        """Keep `value` (pickled) as the latest; False (and nothing kept) if it exceeds the capacity."""
+        payload = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+        if len(payload) > self._max:
+            return False
+        self._posts += 1
+        slot = self._posts % 2
+        self._head[2 * slot] = -1
+        start = slot * self._max
+        memoryview(self._data).cast("B")[start: start + len(payload)] = payload
+        self._head[2 * slot + 1] = self._posts
+        self._head[2 * slot] = len(payload)
+        return True
+
+    def value(self) -> Any:
+        """The latest complete post, or None if there was none."""
+        done = [s for s in (0, 1) if self._head[2 * s] >= 0]
+        if not done:
+            return None
+        slot = max(done, key=lambda s: self._head[2 * s + 1])
+        start = slot * self._max
+        return pickle.loads(bytes(memoryview(self._data).cast("B")[start: start + self._head[2 * slot]]))
 
 
 def call_with_deadline(fn: Callable[[], Any], seconds: float) -> Any:

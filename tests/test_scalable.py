@@ -240,6 +240,39 @@ def test_search_in_a_child_process_and_in_one(data_dir, monkeypatch) -> None:  #
     assert any("the local search's process gave no plan (ValueError: search broke)" in n for n in s.notes)
 
 
+def test_an_overrunning_search_child_leaves_its_last_posted_plan(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """A search child that overruns is killed just after the deadline (not waited for), and the last
+    plan it posted to shared memory is taken: valid, better than selfish, with a note saying so."""
+    import multiprocessing as mp
+    import re
+    import time
+
+    from solver_core.solvers import scalable
+    from solver_core.solvers.selfish import solve_selfish_cheapest
+
+    p = irish(300, seed=2)
+    base = solve_selfish_cheapest(p).objective
+    assert base is not None
+    real = scalable._search
+
+    def overrunning(*args, **kw):  # type: ignore[no-untyped-def]
+        real(*args, **kw)  # posts each better plan (POST_EVERY 0 below) ...
+        time.sleep(60)  # ... and never answers
+
+    monkeypatch.setattr(scalable, "_search", overrunning)
+    monkeypatch.setattr(scalable, "POST_EVERY", 0.0)
+    started = time.perf_counter()
+    s, _ = solve_scalable_state(p, time_limit=3, parallel=True)
+    wall = time.perf_counter() - started
+    _valid(p, s)
+    note = next(n for n in s.notes if "its last posted plan" in n)
+    posted = float(re.findall(r"last posted plan \(([\d.]+)\)", note)[0])
+    assert s.objective is not None and s.objective <= posted + 1e-6 * posted
+    assert posted < base - 1.0  # the search had improved on its start before it overran
+    assert wall < 3.0 + 1.0  # the grace is a few per cent of the budget, not the child's 60 s
+    assert mp.active_children() == []
+
+
 def test_parallel_search_inside_a_forked_child(data_dir) -> None:  # type: ignore[no-untyped-def]
     """A solve that itself runs in a forked child (a benchmark's, the exact solver's deadline child)
     still forks its search child (it failed with 'daemonic processes are not allowed to have

@@ -61,7 +61,7 @@ def evaluate(eng: Engine, rows: np.ndarray, cars: np.ndarray) -> SimResult:
     return res
 
 
-def never(cost: float) -> bool:
+def never(plan: SimResult) -> bool:
     """The stop rule that never stops a search early."""
     return False
 
@@ -134,10 +134,10 @@ def _replan(eng: Engine, grp: _Group, others: SimResult, wait_price: float) -> n
 
 
 def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, batch: int = 1_000_000,
-            enough: Callable[[float], bool] = never) -> tuple[SimResult, int]:
+            enough: Callable[[SimResult], bool] = never) -> tuple[SimResult, int]:
     """Sweeps of group re-planning on `plan` until no group improves, `deadline` (no group is started
-    that would end past it, judged by the last one's time), or `enough(cost)` (told each new cost)
-    says stop; returns (plan, accepted re-plans)."""
+    that would end past it, judged by the last one's time), or `enough(plan)` (shown the current plan
+    before each group) says stop; returns (plan, accepted re-plans)."""
     rows = plan_rows(plan)
     cur = evaluate(eng, rows, np.arange(eng.n_cars))
     groups = _groups(eng, batch, cur.W)
@@ -148,7 +148,7 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
         gained = False
         for grp in sorted(groups, key=lambda g: -float(cur.W[g.cars].sum())):
             started = time.perf_counter()
-            if started + last > deadline or enough(cur.cost):
+            if started + last > deadline or enough(cur):
                 return cur, accepted
             fresh = grp.sub is None
             mine = np.isin(rows[:, 0], grp.cars)

@@ -116,19 +116,19 @@ def _reinsert(eng: Engine, cur: SimResult, rows: np.ndarray, order: np.ndarray,
 
 
 def ruin_recreate(eng: Engine, plan: SimResult, deadline: float, *, seed: int = 0, max_cars: int = 4,
-                  enough: Callable[[float], bool] = never) -> tuple[SimResult, int]:
+                  enough: Callable[[SimResult], bool] = never) -> tuple[SimResult, int]:
     """Large-neighbourhood search: take 1 to `max_cars` cars that charge or wait at one station
     (drawn at random, seeded), put them back one by one in a random order by their waited DP, keep
     the result if the true aggregate cost falls and every station stays within capacity; until
     `deadline` (no move is started that would end past it, judged by the last one's time) or
-    `enough(cost)` (told each new cost) says stop. Returns (plan, accepted moves)."""
+    `enough(plan)` (shown the current plan before each move) says stop. Returns (plan, accepted moves)."""
     rng = np.random.default_rng(seed)
     rows = plan_rows(plan)
     cur = evaluate(eng, rows, np.arange(eng.n_cars))
     cap_ok = eng.S_all[:, None]
     accepted = 0
     last = 0.0  # seconds the last move took
-    while (started := time.perf_counter()) + last < deadline and not enough(cur.cost):
+    while (started := time.perf_counter()) + last < deadline and not enough(cur):
         at_station = np.isin(rows[:, 2], (K_CHARGE, K_WAIT)) & (eng.st_row[rows[:, 4]] >= 0)
         if not at_station.any():
             break

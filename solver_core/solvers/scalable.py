@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from solver_core.deadline import DeadlineExceeded, Forked, can_fork
+from solver_core.deadline import DeadlineExceeded, Forked, LatestValue, can_fork
 from solver_core.discretise import Discretisation
 from solver_core.lagrange.assemble import car_paths
 from solver_core.lagrange.colgen import refine_bound, waited_bound
@@ -67,9 +67,12 @@ PRIMAL_EVERY = 4
 #: `assemble_schedule`; the rest is margin for a slower or busier machine).
 FINISH_S_PER_CAR = 1.2e-3
 #: With the search in a child process: it stops this share of the budget before the deadline (to
-#: send its plan back), and its plan is awaited up to this share after it (then the child is killed).
+#: send its plan back), and its plan is awaited up to this share after it; then the child is killed
+#: and the last plan it posted is taken (`POST_EVERY`), so an overrun costs at most this much wall time.
 CHILD_MARGIN = 0.02
-CHILD_GRACE = 0.2
+CHILD_GRACE = 0.03
+#: The search child posts its best plan to shared memory at most once per this share of the budget.
+POST_EVERY = 0.05
 
 
 @dataclass
@@ -345,13 +348,27 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     dual.pending = None
 
 
-def _enough(target_gap: float, shared: Any) -> Callable[[float], bool]:
-    """The search's stop rule (`_Best.shared`): it publishes each better cost in `shared[0]` and stops
-    once that or the best plan (`shared[2]`) is within `target_gap` of the best bound (`shared[1]`)."""
-    def enough(cost: float) -> bool:
+def _enough(target_gap: float, shared: Any, latest: LatestValue | None = None,
+            every: float = 0.0) -> Callable[[SimResult], bool]:
+    """The search's stop rule (`_Best.shared`): it publishes each better cost in `shared[0]` (and,
+    with `latest`, the plan's decision rows, at most once per `every` seconds) and stops once that or
+    the best plan (`shared[2]`) is within `target_gap` of the best bound (`shared[1]`)."""
+    posted = [np.inf, -np.inf]  # cost and time of the last post
+
+    def enough(plan: SimResult) -> bool:
+        cost = plan.cost
         shared[0] = min(shared[0], cost)
+        now = time.perf_counter()
+        if latest is not None and cost < posted[0] and now - posted[1] >= every:
+            latest.post(plan_rows(plan))
+            posted[0], posted[1] = cost, now
         return target_gap >= 1 or min(cost, shared[2]) <= shared[1] / (1.0 - target_gap)
     return enough
+
+
+def _rows_bytes(eng: Engine) -> int:
+    """Room for one plan's decision rows, pickled: a car decides at most once per step, plus its end."""
+    return eng.n_cars * (eng.H + 2) * 6 * 8 + 4096
 
 
 def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[float], bool], *,
@@ -361,7 +378,7 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[float
     re-plans accepted, ruin-and-recreate moves accepted)."""
     searched, n_acc = improve(eng, start, until, batch=SEARCH_BATCH, enough=enough)
     n_lns = 0
-    if last and not enough(searched.cost) and time.perf_counter() < until:
+    if last and not enough(searched) and time.perf_counter() < until:
         searched, n_lns = ruin_recreate(eng, searched, until, seed=eng.n_cars, enough=enough)
     return plan_rows(searched), n_acc, n_lns
 
@@ -416,8 +433,9 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
         # the search in a child process on the other core, the prices here, each for the whole budget
         best.shared = mp.get_context("fork").Array("d", best.shared, lock=False)
         start, shared = best.sim, best.shared
+        latest = LatestValue(_rows_bytes(eng))
         child = Forked(lambda: _search(eng, start, deadline - CHILD_MARGIN * remaining,
-                                       _enough(target_gap, shared), last=True))
+                                       _enough(target_gap, shared, latest, POST_EVERY * remaining), last=True))
         try:
             _bound_refinement(eng, best, dual, selfish, deadline, COLGEN_SHARE * remaining, target_gap,
                               max_iterations, notes)
@@ -430,8 +448,15 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
             _offer(best, evaluate(eng, rows, np.arange(eng.n_cars)))
         except (DeadlineExceeded, RuntimeError) as exc:
             accepted = lns_accepted = 0
-            notes.append(f"the local search's process gave no plan ({str(exc).splitlines()[0]}): "
-                         "the plan is the price iterations' best")
+            posted = latest.value()
+            if posted is None:
+                notes.append(f"the local search's process gave no plan ({str(exc).splitlines()[0]}): "
+                             "the plan is the price iterations' best")
+            else:
+                found = evaluate(eng, posted, np.arange(eng.n_cars))
+                _offer(best, found)
+                notes.append(f"the local search's process gave no final plan ({str(exc).splitlines()[0]}): "
+                             f"its last posted plan ({found.cost:.2f}) is taken")
         best.shared = [np.inf, best.lower, best.upper]  # a lost child's costs are no plan here
     else:
         # one process: a first share of the search before the prices (a good plan makes a good

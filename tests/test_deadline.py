@@ -1,0 +1,51 @@
+"""`LatestValue`: what a forked child posted survives its kill; a post cut short spoils nothing."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+
+import numpy as np
+import pytest
+
+from solver_core.deadline import DeadlineExceeded, Forked, LatestValue, can_fork
+
+
+def test_latest_post_wins_and_an_oversized_one_is_refused() -> None:
+    latest = LatestValue(1000)
+    assert latest.value() is None
+    assert latest.post(np.arange(5))
+    assert latest.post({"plan": [1, 2, 3]})
+    assert latest.value() == {"plan": [1, 2, 3]}
+    assert not latest.post(np.zeros(1000))  # 8 kB pickled: beyond the capacity, nothing kept
+    assert latest.value() == {"plan": [1, 2, 3]}
+
+
+def test_a_post_cut_short_leaves_the_one_before() -> None:
+    """A child killed while it writes a post: that slot is marked incomplete until its last store, so
+    the previous post is what the parent reads (simulated by marking the slot being written)."""
+    latest = LatestValue(1000)
+    latest.post("first")
+    latest.post("second")
+    slot = (latest._posts + 1) % 2  # the slot the next post writes: it holds "first"
+    latest._head[2 * slot] = -1  # the kill came after the post's first store
+    assert latest.value() == "second"
+    latest._head[2 * (latest._posts % 2)] = -1  # and a torn "second" leaves nothing complete
+    assert latest.value() is None
+
+
+@pytest.mark.skipif(not can_fork(), reason="needs fork (Linux/macOS, EVSCHED_NO_FORK unset)")
+def test_what_a_killed_child_posted_reaches_the_parent() -> None:
+    latest = LatestValue(1 << 16)
+
+    def work() -> None:
+        for i in range(3):
+            latest.post(np.full(100, i))
+        time.sleep(60)  # overruns: killed by `result`
+
+    child = Forked(work)
+    with pytest.raises(DeadlineExceeded):
+        child.result(1.0)
+    assert mp.active_children() == []
+    got = latest.value()
+    assert isinstance(got, np.ndarray) and (got == 2).all()
