@@ -90,3 +90,33 @@ def test_first_steps_are_the_fewest_driving_steps(data_dir) -> None:  # type: ig
     for n in range(eng.N):
         want = min(s.start_step + dist[n], eng.H) if n in dist else eng.H
         assert eng.first_step[n] == want
+
+
+@pytest.mark.parametrize("make", [lambda d: irish(300, seed=4), _mid_run], ids=["irish-300", "sioux-mid-run"])
+def test_forward_walk_matches_numpy_reference(data_dir, make) -> None:  # type: ignore[no-untyped-def]
+    """The compiled forward walk of a one-vehicle-type engine against the numpy simulation, in every
+    mode the solver uses: best responses, capacity-safe walks (ties by priority), waiting at its true
+    increment, plugs taken by cars outside the engine; the same decisions in the same order, the same
+    counts and the same costs, bit for bit."""
+    from solver_core.lagrange.improve import plan_rows
+
+    p = make(data_dir)
+    eng = _engine(p, np.float32, seed=2)
+    assert len(eng.blocks) == 1  # the kernel's case (several vehicle types walk in numpy)
+    eng.backward()
+    rng = np.random.default_rng(3)
+    used = rng.integers(0, 2, size=eng.lam.shape)
+    modes = [dict(capacity=False), dict(capacity=True), dict(capacity=True, true_wait=True),
+             dict(capacity=True, true_wait=True, used=used), dict(capacity=True, priority=rng.permutation(eng.n_cars))]
+    plans = []
+    for kw in modes:
+        ref = eng.simulate(record=True, reference=True, **kw)
+        got = eng.simulate(record=True, **kw)
+        np.testing.assert_array_equal(plan_rows(got), plan_rows(ref))
+        for name in ("sep", "v", "U", "W"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(ref, name))
+        assert got.cost == ref.cost
+        plans.append(plan_rows(got))
+    # the modes are exercised, not all alike: capacity denies plugs, others' plugs deny more
+    assert not np.array_equal(plans[0], plans[1]) and not np.array_equal(plans[2], plans[3])
+    assert eng.simulate(capacity=True).decisions == []  # unrecorded unless asked

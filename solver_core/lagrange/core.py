@@ -26,7 +26,7 @@ import numpy as np
 
 from solver_core.costtogo import cost_to_go
 from solver_core.discretise import CarSetup, Discretisation, VehicleTables
-from solver_core.lagrange.kernels import backward_layers
+from solver_core.lagrange.kernels import backward_layers, forward_walk
 from solver_core.vehicle import Vehicle
 
 INF = np.inf
@@ -152,6 +152,7 @@ class Engine:
         self.lam = np.zeros((self.st_all.size, H))
         self.pi = [np.full(blk.G, self.w_wait) for blk in self.blocks]
         self._cars_of_block = [np.flatnonzero(self.block_of == b) for b in range(len(self.blocks))]
+        self._real_drive_costs: np.ndarray | None = None
 
     # ------------------------------------------------------------------ setup
     def _first_steps(self) -> np.ndarray:
@@ -225,7 +226,15 @@ class Engine:
     # ------------------------------------------------------------------ costs with multipliers
     def drive_costs(self, mu: np.ndarray | None) -> np.ndarray:
         """DC[e, k]: cost of a drive arc leaving at k (value of time inside the horizon, the rest of the
-        edge past H at the terminal rate, plus mu on each step inside when given)."""
+        edge past H at the terminal rate, plus mu on each step inside when given). Without mu it is
+        computed once per engine (do not modify the returned array)."""
+        if mu is None:
+            if self._real_drive_costs is None:
+                self._real_drive_costs = self._drive_costs(None)
+            return self._real_drive_costs
+        return self._drive_costs(mu)
+
+    def _drive_costs(self, mu: np.ndarray | None) -> np.ndarray:
         H = self.H
         k = np.arange(H)[None, :]
         end = np.minimum(k + self.tau[:, None], H)
@@ -424,7 +433,7 @@ class Engine:
         return cost + self.w_wait * float(((self.w0 + r.W) ** 2 - self.w0**2).sum())
 
     def simulate(self, *, capacity: bool, record: bool = False, priority: np.ndarray | None = None,
-                 true_wait: bool = False, used: np.ndarray | None = None) -> SimResult:
+                 true_wait: bool = False, used: np.ndarray | None = None, reference: bool = False) -> SimResult:
         """Walk every car forward along its best response under the current V.
 
         With `capacity`, a station where more cars want to charge than it has plugs serves those who
@@ -433,7 +442,38 @@ class Engine:
         its next waiting step at its true increment w_wait*(2*(W0+W)+1) instead of the group's price.
         `used[s, k]` (station rows of `st_all`) are plugs taken by cars outside this engine.
         Without either, this is the exact best response to the current prices (the subgradient).
+        An engine of one vehicle type walks in the compiled kernel (`kernels.forward_walk`), others
+        (and `reference`) in numpy; both give the same result.
         """
+        if reference or len(self.blocks) != 1:
+            return self._simulate_numpy(capacity=capacity, record=record, priority=priority, true_wait=true_wait,
+                                        used=used)
+        H, n, blk = self.H, self.n_cars, self.blocks[0]
+        sep = np.zeros(n)
+        dv = np.zeros((self.E, H + 1))
+        U = np.zeros((self.st_all.size, H), dtype=np.int64)
+        W = np.zeros(n, dtype=np.int64)
+        done = np.zeros(n, dtype=bool)
+        done[self.book_entries(np.arange(n), sep, dv)] = True
+        cap_left = np.repeat(self.disc.chargers.astype(np.int64)[:, None], H, axis=1)
+        if used is not None and self.st_all.size:
+            cap_left[self.st_all] -= used.astype(np.int64)
+        rows = np.empty((n * (H + 2), 6), dtype=np.int64)
+        nr = forward_walk(blk.V, blk.P, self.group_of, self.start_node.copy(), self.start_level.copy(),
+                          self.start_step.copy(), done, self.dest, self.arr, self.w0, W,
+                          np.asarray(self.pi[0], dtype=np.float64), true_wait, float(self.w_wait), self.out_pad,
+                          self.tau, self.head, blk.cons, self.drive_costs(self.mu), self.drive_costs(None),
+                          self.ch_row, blk.gain, blk.cc, self.charge_prices(), capacity,
+                          np.arange(n) if priority is None else priority.astype(np.int64), cap_left, self.st_row,
+                          blk.vctg, H, sep, dv, U, rows)
+        res = SimResult(sep=sep, v=np.cumsum(dv, axis=1)[:, :H], U=U, W=W, cost=0.0,
+                        decisions=[tuple(rows[:nr].T.copy())] if record and nr else [])
+        res.cost = self.aggregate_cost(res)
+        return res
+
+    def _simulate_numpy(self, *, capacity: bool, record: bool = False, priority: np.ndarray | None = None,
+                        true_wait: bool = False, used: np.ndarray | None = None) -> SimResult:
+        """`simulate` vectorised over cars in numpy (any number of vehicle types; the kernel's reference)."""
         H, E = self.H, self.E
         n = self.n_cars
         node = self.start_node.copy()

@@ -1,8 +1,12 @@
-"""Compiled inner loops of the engine (numba): the backward pass over the time layers.
+"""Compiled inner loops of the engine (numba): the backward pass over the time layers, and the forward
+walk of a one-vehicle-type engine.
 
 `backward_layers` computes exactly what `Engine._backward_block_numpy` computes (the same float
 operations in the same precision, so the tensors agree bit for bit; `tests/test_kernels.py`), without
 the gathered temporaries of the numpy version: about 3.5x faster on the Irish network at 1000 cars.
+`forward_walk` is `Engine._simulate_numpy` for one block, car by car instead of vectorised over cars
+(the same decisions in the same order, the same costs bit for bit); the local search's small engines
+spent most of their time in that one's per-step numpy overhead.
 Compiled on first use and cached on disk next to this file (numba's `cache=True`).
 """
 
@@ -62,8 +66,172 @@ def backward_layers(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, chc: 
                     V[k, n, li, g] = best[g]
 
 
+#: decision kinds (as `lagrange.core`'s K_*; core imports this module, so they are repeated here)
+_DRIVE, _CHARGE, _WAIT, _ARRIVE, _END = 0, 1, 2, 3, 4
+
+
+@njit(cache=True, nogil=True)
+def _record(rows: np.ndarray, r: int, c: int, k: int, kind: int, arg: int, node: int,
+            level: int) -> int:  # pragma: no cover - compiled
+    rows[r, 0] = c
+    rows[r, 1] = k
+    rows[r, 2] = kind
+    rows[r, 3] = arg
+    rows[r, 4] = node
+    rows[r, 5] = level
+    return r + 1
+
+
+@njit(cache=True, nogil=True)
+def forward_walk(V: np.ndarray, P: int, group: np.ndarray, node: np.ndarray, level: np.ndarray, tnext: np.ndarray,
+                 done: np.ndarray, dest: np.ndarray, arr: np.ndarray, w0: np.ndarray, W: np.ndarray,
+                 pi: np.ndarray, true_wait: bool, w_wait: float, out_pad: np.ndarray, tau: np.ndarray,
+                 head: np.ndarray, cons: np.ndarray, dc_l: np.ndarray, dc_r: np.ndarray, ch_row: np.ndarray,
+                 gain: np.ndarray, cc: np.ndarray, lam_ch: np.ndarray, capacity: bool, priority: np.ndarray,
+                 cap_left: np.ndarray, st_row: np.ndarray, vctg: np.ndarray, H: int, sep: np.ndarray,
+                 dv: np.ndarray, U: np.ndarray, rows: np.ndarray) -> int:  # pragma: no cover - compiled
+    """Walk every car forward from (node, level, tnext) along its cheapest move under V (one block):
+    wait (pi[group] or, with `true_wait`, w_wait*(2(w0+W)+1)), drive (priced dc_l, paid dc_r) or charge
+    (cc + lam_ch); with `capacity`, where more cars want a station's plugs than `cap_left[node, k]`,
+    those who lose most by not charging keep them (ties: `priority`, then car order) and the rest
+    take their best other move. Fills sep, dv, U, W, the decision rows (car, k, kind, arg, node,
+    level) in `Engine._simulate_numpy`'s order, and returns how many rows it wrote."""
+    n = group.size
+    Lp = V.shape[2]
+    Dmax = cc.shape[2] - 1
+    act = np.empty(n, np.int64)
+    v_wait = np.empty(n)
+    v_drive = np.empty(n)
+    e_drive = np.empty(n, np.int64)
+    v_ch = np.empty(n)
+    d_ch = np.empty(n, np.int64)
+    want = np.zeros(n, np.bool_)
+    wl = np.empty(n, np.int64)
+    regret = np.empty(n)
+    nr = 0
+    for k in range(H + 1):
+        m = 0
+        for c in range(n):
+            if not done[c] and tnext[c] == k:
+                act[m] = c
+                m += 1
+        if m == 0:
+            continue
+        m2 = 0
+        for i in range(m):
+            c = act[i]
+            if node[c] == dest[c] and level[c] >= arr[c]:
+                done[c] = True
+                nr = _record(rows, nr, c, k, _ARRIVE, 0, node[c], level[c])
+            else:
+                act[m2] = c
+                m2 += 1
+        m = m2
+        if m == 0:
+            continue
+        if k == H:
+            for i in range(m):
+                c = act[i]
+                sep[c] += vctg[node[c], level[c], group[c]]
+                done[c] = True
+                nr = _record(rows, nr, c, k, _END, 0, node[c], level[c])
+            continue
+        nw = 0
+        for i in range(m):
+            c = act[i]
+            g, nn, ll = group[c], node[c], level[c]
+            wc = w_wait * (2 * (w0[c] + W[c]) + 1) if true_wait else pi[g]
+            v_wait[i] = wc + V[k + 1, nn, P + ll, g]
+            e0 = out_pad[nn, 0]
+            best, be = np.inf, (e0 if e0 >= 0 else 0)
+            for j in range(out_pad.shape[1]):
+                e = out_pad[nn, j]
+                if e < 0:
+                    break
+                t = min(k + tau[e], H)
+                val = dc_l[e, k] + V[t, head[e], P + ll - cons[e], g]
+                if val < best:
+                    best, be = val, e
+            v_drive[i] = best
+            e_drive[i] = be
+            vc, dd = np.inf, 0
+            r = ch_row[nn]
+            if r >= 0 and Dmax > 0:
+                gl = gain[nn, ll]
+                for d in range(1, Dmax + 1):
+                    if gl < d:
+                        break
+                    cand = cc[r, k, d] + lam_ch[r, k] + V[k + 1, nn, min(P + ll + d, Lp - 1), g]
+                    if cand < vc:
+                        vc, dd = cand, d
+            v_ch[i] = vc
+            d_ch[i] = dd
+            v_non = min(v_wait[i], v_drive[i])
+            want[i] = vc < v_non
+            if want[i]:
+                regret[i] = v_non - vc
+                wl[nw] = i
+                nw += 1
+        if capacity:
+            # rank of each wanting car among those at its node: larger regret first, then priority,
+            # then car order (the numpy version's stable lexsort); ranks from the whole wanting set
+            deny = np.zeros(nw, np.bool_)
+            for a in range(nw):
+                i = wl[a]
+                nn = node[act[i]]
+                rank = 0
+                for b in range(nw):
+                    j = wl[b]
+                    if b == a or node[act[j]] != nn:
+                        continue
+                    if regret[j] > regret[i] or (regret[j] == regret[i] and (
+                            priority[act[j]] < priority[act[i]]
+                            or (priority[act[j]] == priority[act[i]] and b < a))):
+                        rank += 1
+                deny[a] = rank >= cap_left[nn, k]
+            for a in range(nw):
+                if deny[a]:
+                    want[wl[a]] = False
+        for i in range(m):  # charges
+            if want[i]:
+                c = act[i]
+                nn, d = node[c], d_ch[i]
+                sep[c] += cc[ch_row[nn], k, d]
+                U[st_row[nn], k] += 1
+                nr = _record(rows, nr, c, k, _CHARGE, d, nn, level[c])
+                level[c] += d
+                tnext[c] = k + 1
+        for i in range(m):  # waits
+            if not want[i] and v_wait[i] <= v_drive[i]:
+                c = act[i]
+                W[c] += 1
+                tnext[c] = k + 1
+                nr = _record(rows, nr, c, k, _WAIT, 0, node[c], level[c])
+        for i in range(m):
+            if not want[i] and not v_wait[i] <= v_drive[i] and not np.isfinite(v_drive[i]):
+                raise RuntimeError("a car has no finite move (model inconsistency)")
+        for i in range(m):  # drives
+            if not want[i] and not v_wait[i] <= v_drive[i]:
+                c = act[i]
+                e = e_drive[i]
+                end = min(k + tau[e], H)
+                sep[c] += dc_r[e, k]
+                dv[e, k] += 1.0
+                dv[e, end] -= 1.0
+                nr = _record(rows, nr, c, k, _DRIVE, e, node[c], level[c])
+                level[c] -= cons[e]
+                node[c] = head[e]
+                tnext[c] = k + tau[e]
+                if k + tau[e] > H:
+                    sep[c] += vctg[node[c], level[c], group[c]]
+                    done[c] = True
+        for i in range(m):
+            want[i] = False
+    return nr
+
+
 def warm_up() -> None:
-    """Compile (or load from numba's disk cache) the kernel for both value dtypes on a one-node
+    """Compile (or load from numba's disk cache) the kernels for both value dtypes on a one-node
     problem, so that a long-running process (the service's solver worker, an image build) does not
     pay the compilation inside its first solve's budget."""
     i64 = np.int64
@@ -73,3 +241,9 @@ def warm_up() -> None:
         backward_layers(V, V, np.zeros(1, f), np.zeros((0, 1, 1), f), np.full(1, -1, i64), np.zeros((1, 1), i64),
                         np.full((1, 1), -1, i64), np.ones(0, i64), np.zeros(0, i64), np.zeros(0, i64),
                         np.zeros((0, 1), f), np.zeros(1, i64), np.zeros(1, i64), np.zeros(1, i64), 0, 1, 1, 1)
+        one, none = np.zeros(1, i64), np.zeros(0, i64)
+        forward_walk(V, 1, one, one.copy(), one.copy(), one.copy(), np.zeros(1, np.bool_), one, one, one, one.copy(),
+                     np.zeros(1), True, 0.1, np.full((1, 1), -1, i64), none, none, none, np.zeros((0, 1)),
+                     np.zeros((0, 1)), np.full(1, -1, i64), np.zeros((1, 1), i64), np.zeros((0, 1, 1)),
+                     np.zeros((0, 1)), True, one, np.zeros((1, 1), i64), np.full(1, -1, i64), np.zeros((1, 1, 1)), 1,
+                     np.zeros(1), np.zeros((0, 2)), np.zeros((0, 1), i64), np.empty((3, 6), i64))

@@ -47,6 +47,9 @@ SEARCH_SHARE = 0.6
 FIRST_SEARCH_SHARE = 0.5
 #: Cars re-planned together by the local search (smaller: better plans, more passes).
 SEARCH_BATCH = 8
+#: Sweeps of group re-plans at most before ruin and recreate takes over (they stop earlier once a
+#: sweep improves nothing; 3 left Irish 1000 cars at 41.50k in 5 s, 12 reached 41.24k).
+SEARCH_SWEEPS = 20
 #: Part of the price share given to a bound with waiting priced per plan after the price iterations
 #: (column generation, `lagrange.colgen`, or where that does not fit one waited-steps DP).
 COLGEN_SHARE = 0.5
@@ -376,7 +379,7 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[float
     """The local search from `start` until `until`: group re-plans, and where `last` and they have
     converged with time to spare, ruin and recreate. Returns (the plan's decision rows, group
     re-plans accepted, ruin-and-recreate moves accepted)."""
-    searched, n_acc = improve(eng, start, until, batch=SEARCH_BATCH, enough=enough)
+    searched, n_acc = improve(eng, start, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=SEARCH_SWEEPS)
     n_lns = 0
     if last and not enough(searched) and time.perf_counter() < until:
         searched, n_lns = ruin_recreate(eng, searched, until, seed=eng.n_cars, enough=enough)
