@@ -69,6 +69,15 @@ def test_kernel_matches_numpy_reference(data_dir, make, dtype) -> None:  # type:
         for r, g in zip(rs, gs, strict=True):
             np.testing.assert_array_equal(r[reachable], g[reachable])
         assert not np.array_equal(rs[0], rs[3])  # the slices differ: waiting is priced per slice
+    # a bound's values from two slice buffers in turn are those read off the full slices
+    expect = eng.entry_cost(eng.mu)
+    for b in range(len(eng.blocks)):
+        cs = eng._cars_of_block[b]
+        s0 = np.minimum(eng.w0[cs], 3)
+        for s in np.unique(s0).tolist():
+            expect[cs[s0 == s]] += eng.start_values(b, cs[s0 == s], got_w[b][s])
+    np.testing.assert_array_equal(eng.waited_start_values(3), expect)
+    assert eng.waited_start_values(3, deadline=0.0) is None  # past its deadline after the first pass
 
 
 def test_first_steps_are_the_fewest_driving_steps(data_dir) -> None:  # type: ignore[no-untyped-def]

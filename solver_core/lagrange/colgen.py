@@ -233,10 +233,14 @@ class Master:
         return np.concatenate([self.columns[i].rows for i in chosen.tolist()])
 
 
-def waited_bound(eng: Engine, cap: int) -> tuple[float, np.ndarray, list[list[np.ndarray]]]:
+def waited_bound(eng: Engine, cap: int, deadline: float | None = None
+                 ) -> tuple[float, np.ndarray, list[list[np.ndarray]]] | None:
     """The lower bound at the engine's (mu, lam) with every car's waiting priced by the waited-steps
-    DP (exact up to `cap` waited steps), each car's DP value, and the DP's value tensors."""
-    slices = eng.backward_waited(cap)
+    DP (exact up to `cap` waited steps), each car's DP value, and the DP's value tensors; None if
+    the DP would end past `deadline` (`Engine.backward_waited`)."""
+    slices = eng.backward_waited(cap, deadline=deadline)
+    if slices is None:
+        return None
     values = eng.entry_cost(eng.mu)
     for b in range(len(eng.blocks)):
         cs = eng._cars_of_block[b]
@@ -245,6 +249,13 @@ def waited_bound(eng: Engine, cap: int) -> tuple[float, np.ndarray, list[list[np
             m = cs[s0 == s]
             values[m] += eng.start_values(b, m, slices[b][s])
     return eng.lower_bound(values, eng.coupling_minima()[0]), values, slices
+
+
+def waited_lower(eng: Engine, cap: int, deadline: float | None = None) -> float | None:
+    """`waited_bound`'s bound alone, from two slice tensors instead of cap + 1 (its time is mostly the
+    first touch of fresh memory on large networks); the engine's own value tensors are overwritten."""
+    values = eng.waited_start_values(cap, deadline=deadline)
+    return None if values is None else eng.lower_bound(values, eng.coupling_minima()[0])
 
 
 @dataclass
@@ -281,28 +292,40 @@ def refine_bound(eng: Engine, plans: list[np.ndarray], center: tuple[np.ndarray,
     best = ColgenResult(-np.inf, None, 0, len(master.columns), float("nan"), False)
     alpha = SMOOTHING
     per_iter = first_estimate
+    pricing = 0.0  # seconds the last pricing took (the DP, the walks, the columns)
     while best.iterations < max_iterations:
         t = time.perf_counter()
         if t + per_iter > lp_deadline:
             break
-        sol = master.solve(lp_deadline - t)
-        if sol is None:
-            break
-        best.lp_value, sigma, mu, lam = sol
         if best.prices is None:
+            # the first pricing is at `center`, whatever the master's duals: every car's plan there goes
+            # in (the held ones are skipped), with no LP solved to sort them (1.7 s at 2000 cars)
             eng.mu, eng.lam = center[0].copy(), center[1].copy()
-        else:
+            sigma = None
+        else:  # an LP that leaves no time for the pricing after it is cut short
+            sol = master.solve(lp_deadline - t - pricing)
+            if sol is None:
+                break
+            best.lp_value, sigma, mu, lam = sol
             eng.mu = alpha * best.prices[0] + (1 - alpha) * mu
             eng.lam = alpha * best.prices[1] + (1 - alpha) * lam
-        lower, values, slices = waited_bound(eng, cap)
+        priced_from = time.perf_counter()
+        waited = waited_bound(eng, cap, lp_deadline)
+        if waited is None:
+            break  # the pricing DP would end past the window: no bound from it
+        lower, values, slices = waited
         if lower > best.lower:
             best.lower, best.prices = lower, (eng.mu.copy(), eng.lam.copy())
-        neg = np.flatnonzero(values - sigma < -(REDUCED_EPS + VALUE_RTOL * np.abs(values)))  # float32 values
+        if sigma is None:
+            neg = np.arange(eng.n_cars)
+        else:  # the cars whose DP plan has a negative reduced cost (float32 values)
+            neg = np.flatnonzero(values - sigma < -(REDUCED_EPS + VALUE_RTOL * np.abs(values)))
         dc, lam_ch = eng.drive_costs(eng.mu), eng.charge_prices()
         new = [walk_waited(eng, int(c), slices[eng.block_of[c]], None, dc, lam_ch) for c in neg.tolist()]
         added = master.add(columns_of(eng, np.concatenate(new), neg)) if new else 0
+        pricing = time.perf_counter() - priced_from  # the DP, the walks and the new columns
         best.iterations += 1
-        if alpha == 0.0 and neg.size == 0:
+        if alpha == 0.0 and sigma is not None and neg.size == 0:
             best.converged = True  # at the master's own duals no car has a cheaper plan
             break
         if added == 0:

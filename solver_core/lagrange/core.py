@@ -20,6 +20,7 @@ For any multipliers, sum of the cars' best-response costs + the sub-problem mini
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -119,6 +120,7 @@ class Engine:
         self.block_of = np.zeros(n_cars, dtype=np.int64)
         self.group_of = np.zeros(n_cars, dtype=np.int64)
         self.blocks: list[Block] = []
+        self.fresh_s_per_byte = 0.0  # seconds per byte of a fresh value tensor's allocation (measured)
         by_vehicle: dict[Vehicle, int] = {}
         group_index: list[dict[tuple[int, int], int]] = []
         for c, s in enumerate(setups):
@@ -194,7 +196,11 @@ class Engine:
         for g, (dest, arr) in enumerate(blk.keys):
             vctg[:, :, g] = cost_to_go(disc, blk.vehicle, dest, arr)
         blk.vctg = vctg
+        started = time.perf_counter()
         blk.V = np.full((H + 1, N, Lp, G), INF, dtype=self.dtype)
+        # fresh memory's first touch can cost more than a backward pass over it (measured 2.2 s per GB
+        # on a VM that hands freed pages back to its host): what the waited-steps DP's slices will cost
+        self.fresh_s_per_byte = max(self.fresh_s_per_byte, (time.perf_counter() - started) / max(1, blk.V.nbytes))
         key = (blk.vehicle, np.dtype(self.dtype).str)
         cached = disc.engine_arrays.get(key)
         if cached is None:  # destination-free: shared by every engine on this discretisation
@@ -314,24 +320,62 @@ class Engine:
             Vk.reshape(-1)[at_dest] = 0.0
             V[k, :, P: P + L1, :] = Vk
 
-    def backward_waited(self, cap: int, *, reference: bool = False) -> list[list[np.ndarray]]:
+    def backward_waited(self, cap: int, *, reference: bool = False,
+                        deadline: float | None = None) -> list[list[np.ndarray]] | None:
         """Per block, value tensors by waited steps s = 0..cap (absolute, W0 included): a waiting step
         from s costs w_wait*(2s+1), the true quadratic increment, and leads to slice s+1 (slice cap
         keeps its increment). For re-plans and bounds where waiting must be priced per path; the
-        blocks' own tensors `V` are left as they were."""
+        blocks' own tensors `V` are left as they were. With `deadline`: None as soon as the passes
+        left, each at the time the last one took (its slice's allocation included: the first touch of
+        that much memory can cost more than the pass), would end past it."""
         f = self.dtype
         dc = self.drive_costs(self.mu).astype(f)
         lam_ch = self.charge_prices()
-        out = []
+        out: list[list[np.ndarray]] = []
+        passes_left = (cap + 1) * len(self.blocks)
         for blk in self.blocks:
             chc = (blk.cc + lam_ch[:, :, None]).astype(f)
-            tensors = np.full((cap + 1, *blk.V.shape), INF, dtype=f)  # each pass writes its own slice
+            slices: list[np.ndarray] = [np.empty(0, dtype=f)] * (cap + 1)
             for s in range(cap, -1, -1):
+                started = time.perf_counter()
+                slices[s] = np.full(blk.V.shape, INF, dtype=f)  # each pass writes its own slice
                 price = np.full(blk.G, self.w_wait * (2 * s + 1), dtype=f)
-                self._backward_block(blk, price, dc, chc, wait_into=tensors[s + 1] if s < cap else None,
-                                     out=tensors[s], reference=reference)
-            out.append(list(tensors))
+                self._backward_block(blk, price, dc, chc, wait_into=slices[s + 1] if s < cap else None,
+                                     out=slices[s], reference=reference)
+                passes_left -= 1
+                now = time.perf_counter()
+                if deadline is not None and passes_left and now + passes_left * (now - started) > deadline:
+                    return None
+            out.append(slices)
         return out
+
+    def waited_start_values(self, cap: int, *, deadline: float | None = None) -> np.ndarray | None:
+        """Each car's value in the waited-steps DP of `backward_waited` (at its start, in the slice of
+        the steps it has waited), the same numbers, from two slice buffers used in turn instead of
+        cap + 1: the blocks' own tensors V (overwritten: run `backward` before using them again) and
+        one fresh tensor. For a bound alone (no walks). None past `deadline`, as `backward_waited`."""
+        f = self.dtype
+        dc = self.drive_costs(self.mu).astype(f)
+        lam_ch = self.charge_prices()
+        values = self.entry_cost(self.mu)
+        passes_left = (cap + 1) * len(self.blocks)
+        for b, blk in enumerate(self.blocks):
+            chc = (blk.cc + lam_ch[:, :, None]).astype(f)
+            cs = self._cars_of_block[b]
+            s0 = np.minimum(self.w0[cs], cap)
+            bufs = (blk.V, np.full(blk.V.shape, INF, dtype=f))
+            for s in range(cap, -1, -1):
+                started = time.perf_counter()  # the passes left allocate nothing: timed without it
+                out, into = bufs[s % 2], bufs[(s + 1) % 2]
+                price = np.full(blk.G, self.w_wait * (2 * s + 1), dtype=f)
+                self._backward_block(blk, price, dc, chc, wait_into=into if s < cap else None, out=out)
+                m = cs[s0 == s]
+                values[m] += self.start_values(b, m, out)
+                passes_left -= 1
+                now = time.perf_counter()
+                if deadline is not None and passes_left and now + passes_left * (now - started) > deadline:
+                    return None
+        return values
 
     # ------------------------------------------------------------------ dual value
     def car_values(self) -> np.ndarray:

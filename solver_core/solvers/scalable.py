@@ -31,7 +31,7 @@ import numpy as np
 from solver_core.deadline import DeadlineExceeded, Forked, LatestValue, can_fork
 from solver_core.discretise import Discretisation
 from solver_core.lagrange.assemble import car_paths
-from solver_core.lagrange.colgen import refine_bound, waited_bound
+from solver_core.lagrange.colgen import refine_bound, waited_lower
 from solver_core.lagrange.core import K_CHARGE, K_DRIVE, K_WAIT, Engine, SimResult
 from solver_core.lagrange.improve import evaluate, improve, plan_rows
 from solver_core.lagrange.waited import ruin_recreate
@@ -58,9 +58,11 @@ INTEGER_SHARE = 0.3
 #: Waited steps the column generation's pricing DP tracks exactly (its cost grows with it; 4 gave the
 #: bound of 8 on Irish 100 cars).
 COLGEN_WAIT_CAP = 4
-#: Memory the waited-steps DP's value tensors may take (COLGEN_WAIT_CAP + 1 copies of the engine's);
-#: beyond it the stronger bound is not tried.
-WAITED_MAX_BYTES = 4e9
+#: Memory column generation's waited-steps DP may take for its value tensors (COLGEN_WAIT_CAP + 1
+#: copies of the engine's); beyond it the stronger bound is one waited-steps DP at the best prices,
+#: from two tensors (Chicago-Sketch at 1000 cars: 1.2 GB, whose first touch took 2.7 s on this VM,
+#: while one column generation iteration in 5 s gives no more than that DP).
+WAITED_MAX_BYTES = 5e8
 #: First Polyak step factor (halved after 3 iterations without a better bound).
 FIRST_STEP = 1.0
 #: Capacity-aware primal simulations run every this many price iterations (the search does better).
@@ -276,17 +278,20 @@ def _dual_loop(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_ga
         dual.per_iter = now - t if dual.per_iter == 0.0 else 0.5 * (dual.per_iter + now - t)
 
 
-def _waited_cost(dual: _Dual) -> float:
-    """Expected seconds of the waited-steps DP: COLGEN_WAIT_CAP + 1 backward passes, with a margin."""
-    return 1.2 * (COLGEN_WAIT_CAP + 1) * dual.per_backward
+def _waited_cost(eng: Engine, dual: _Dual, fresh_tensors: int) -> float:
+    """Expected seconds of the waited-steps DP: COLGEN_WAIT_CAP + 1 backward passes and the allocation
+    of `fresh_tensors` value tensors (at the rate measured when the engine's own were made: the first
+    touch of fresh memory can cost more than a pass over it), with a margin."""
+    fresh = eng.fresh_s_per_byte * sum(blk.V.nbytes for blk in eng.blocks)
+    return 1.2 * ((COLGEN_WAIT_CAP + 1) * dual.per_backward + fresh_tensors * fresh)
 
 
 def _waited_fits(eng: Engine, notes: list[str]) -> bool:
-    """Whether the waited-steps DP's tensors fit in `WAITED_MAX_BYTES` (a note says when not)."""
+    """Whether column generation's waited-steps tensors fit in `WAITED_MAX_BYTES` (a note says when not)."""
     slices_bytes = (COLGEN_WAIT_CAP + 1) * sum(blk.V.nbytes for blk in eng.blocks)
     if slices_bytes <= WAITED_MAX_BYTES:
         return True
-    notes.append(f"no bound with waiting priced per path: its value tensors would take {slices_bytes / 1e9:.1f} GB")
+    notes.append(f"no column generation: its pricing DP's value tensors would take {slices_bytes / 1e9:.1f} GB")
     return False
 
 
@@ -295,10 +300,15 @@ def _warm_waited_bound(eng: Engine, best: _Best, dual: _Dual, deadline: float, t
     """On a warm start the previous tick's prices are good from the start: the bound with waiting
     priced per path is taken at them at once (where it takes at most a quarter of the time left), so a
     warm solve can stop as soon as its plan is within the target."""
-    if (_gap(best) <= target_gap or _waited_cost(dual) > 0.25 * (deadline - time.perf_counter())
-            or not _waited_fits(eng, notes)):
+    if _gap(best) <= target_gap or _waited_cost(eng, dual, 1) > 0.25 * (deadline - time.perf_counter()):
         return
-    lower = waited_bound(eng, COLGEN_WAIT_CAP)[0]  # the engine's own tensors stay (the pending step's)
+    waited = waited_lower(eng, COLGEN_WAIT_CAP, deadline)
+    eng.backward()  # the engine's own tensors again (the pending step's walk reads them)
+    if waited is None:
+        notes.append("warm start: waiting priced per path at the previous prices abandoned (it would end past "
+                     "the deadline)")
+        return
+    lower = waited
     notes.append(f"warm start: waiting priced per path at the previous prices: bound {lower:.2f} "
                  f"(price iterations {dual.lower:.2f})")
     if lower > best.lower:
@@ -311,11 +321,11 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     bound with waiting priced per plan: column generation where two of its iterations fit, else one
     waited-steps DP at the best prices where that fits (only its own time is taken from the price
     iterations), else nothing."""
-    waited_cost = _waited_cost(dual)
-    colgen_cost = waited_cost + 2 * dual.per_iter  # and the master LP, the columns and the walks
+    waited_cost = _waited_cost(eng, dual, 1)
+    colgen_cost = _waited_cost(eng, dual, COLGEN_WAIT_CAP + 1) + 2 * dual.per_iter  # and the LP, columns, walks
     mode = "colgen" if 2 * colgen_cost <= window else "waited" if waited_cost <= window else ""
-    if mode and not _waited_fits(eng, notes):
-        mode = ""
+    if mode == "colgen" and not _waited_fits(eng, notes):
+        mode = "waited" if waited_cost <= window else ""
     reserve = window if mode == "colgen" else waited_cost if mode == "waited" else 0.0
     first_lower = dual.lower
     _dual_loop(eng, best, dual, dual_end - reserve, target_gap, max_iterations)
@@ -340,10 +350,11 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
                 _offer(best, chosen)
     else:
         eng.mu, eng.lam = center
-        lower = waited_bound(eng, COLGEN_WAIT_CAP)[0]
-        prices = center
-        notes.append(f"waiting priced per path at the best prices: bound {lower:.2f} (price iterations "
-                     f"{dual.lower:.2f})")
+        waited = waited_lower(eng, COLGEN_WAIT_CAP, dual_end)  # the engine's tensors are recomputed below
+        lower, prices = (-np.inf, None) if waited is None else (waited, center)
+        notes.append("waiting priced per path at the best prices: " + (
+            "abandoned (it would end past the deadline)" if waited is None
+            else f"bound {lower:.2f} (price iterations {dual.lower:.2f})"))
     if prices is not None and lower > best.lower:
         best.set_lower(lower, (prices[0].copy(), prices[1].copy(), [p.copy() for p in eng.pi]))
     # the price iterations go on from their best prices (the engine's value tensors are the DP's)
