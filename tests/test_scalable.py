@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 from solver_core.check import check_schedule
@@ -320,3 +321,36 @@ def test_failed_price_iterations_leave_no_search_child(data_dir, monkeypatch) ->
     with pytest.raises(ValueError, match="prices broke"):
         solve_scalable_state(irish(300, seed=2), time_limit=3, parallel=True)
     assert mp.active_children() == []
+
+
+def test_station_batches_improve_where_destination_batches_have_converged(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """The local search's station batches (the cars at one station, across destinations) find better
+    plans where the destination batches have converged, within capacity and never worse."""
+    from solver_core.discretise import Discretisation
+    from solver_core.lagrange.core import K_CHARGE, K_WAIT, Engine
+    from solver_core.lagrange.improve import _station_groups, evaluate, improve, plan_rows
+    from solver_core.solvers.common import split_cars
+    from solver_core.solvers.selfish import start_plans
+
+    p = irish(400, seed=1)
+    disc = Discretisation(p)
+    setups, _ = split_cars(disc)
+    _, selfish, _, _ = start_plans(disc, setups, {})
+    eng = Engine(disc, setups)
+    far = float("inf")
+    conv = evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars))
+    for _ in range(20):  # until a whole call gains nothing (its batches follow the plan's waiting)
+        conv, gained = improve(eng, conv, far, batch=8, max_sweeps=100)
+        if gained == 0:
+            break
+    assert gained == 0
+    rows = plan_rows(conv)
+    for grp in _station_groups(eng, rows, 8):  # each batch: cars that charge or wait at one station
+        mine = rows[np.isin(rows[:, 0], grp.cars) & np.isin(rows[:, 2], (K_CHARGE, K_WAIT))]
+        assert 1 <= grp.cars.size <= 8
+        shared = set.intersection(*(set(mine[mine[:, 0] == c, 4].tolist()) for c in grp.cars.tolist()))
+        assert any(eng.st_row[n] >= 0 for n in shared)
+    better, accepted = improve(eng, conv, far, batch=8, max_sweeps=1, by_station=True)
+    assert accepted > 0 and better.cost < conv.cost - 1e-6
+    assert (eng.S_all[:, None] >= better.U).all()
+    assert better.cost == pytest.approx(evaluate(eng, plan_rows(better), np.arange(eng.n_cars)).cost)

@@ -94,6 +94,21 @@ def _groups(eng: Engine, batch: int, W: np.ndarray) -> list[_Group]:
     return out
 
 
+def _station_groups(eng: Engine, rows: np.ndarray, batch: int) -> list[_Group]:
+    """Cars that charge or wait at one station, in the order they first do, in batches of at most
+    `batch`: re-planned together they trade plugs and queue places across destinations, which the
+    destination batches cannot (Irish 1000 cars: 41.23k, where those had converged, to 40.88k)."""
+    at = np.isin(rows[:, 2], (K_CHARGE, K_WAIT)) & (eng.st_row[rows[:, 4]] >= 0)
+    out = []
+    for st in np.unique(rows[at, 4]).tolist():
+        sel = at & (rows[:, 4] == st)
+        car, k = rows[sel, 0], rows[sel, 1]
+        order = np.lexsort((car, k))  # by step, then car
+        cars = car[order][np.sort(np.unique(car[order], return_index=True)[1])]  # first step at st
+        out += [_Group(np.sort(cars[i: i + batch])) for i in range(0, cars.size, batch)]
+    return out
+
+
 def others_of(cur: SimResult, own: SimResult) -> SimResult:
     """Counts and costs of the plan `cur` without the cars whose part is `own`."""
     return SimResult(sep=cur.sep - own.sep, v=cur.v - own.v, U=cur.U - own.U, W=cur.W - own.W, cost=0.0,
@@ -134,13 +149,14 @@ def _replan(eng: Engine, grp: _Group, others: SimResult, wait_price: float) -> n
 
 
 def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, batch: int = 1_000_000,
-            enough: Callable[[SimResult], bool] = never) -> tuple[SimResult, int]:
+            enough: Callable[[SimResult], bool] = never, by_station: bool = False) -> tuple[SimResult, int]:
     """Sweeps of group re-planning on `plan` until no group improves, `deadline` (no group is started
     that would end past it, judged by the last one's time), or `enough(plan)` (shown the current plan
-    before each group) says stop; returns (plan, accepted re-plans)."""
+    before each group) says stop; returns (plan, accepted re-plans). The groups are batches of one
+    destination group, or with `by_station` the cars at one station in `plan`."""
     rows = plan_rows(plan)
     cur = evaluate(eng, rows, np.arange(eng.n_cars))
-    groups = _groups(eng, batch, cur.W)
+    groups = _station_groups(eng, rows, batch) if by_station else _groups(eng, batch, cur.W)
     accepted = 0
     last = 0.0  # seconds the last group took
     kept_bytes = 0  # value tensors of the groups' engines kept between sweeps

@@ -47,9 +47,10 @@ SEARCH_SHARE = 0.6
 FIRST_SEARCH_SHARE = 0.5
 #: Cars re-planned together by the local search (smaller: better plans, more passes).
 SEARCH_BATCH = 8
-#: Sweeps of group re-plans at most before ruin and recreate takes over (they stop earlier once a
-#: sweep improves nothing; 3 left Irish 1000 cars at 41.50k in 5 s, 12 reached 41.24k).
-SEARCH_SWEEPS = 20
+#: Sweeps of destination batches before the search alternates station batches and destination
+#: batches (Irish, 5 s at 1000 / 15 s at 2000 cars, seeds 1-2: plans of 41.13k / 39.44k / 93.18k /
+#: 90.00k with 3, against 41.24k / 39.64k / 94.61k / 91.39k with destination batches alone).
+SEARCH_SWEEPS = 3
 #: Part of the price share given to a bound with waiting priced per plan after the price iterations
 #: (column generation, `lagrange.colgen`, or where that does not fit one waited-steps DP).
 COLGEN_SHARE = 0.5
@@ -391,6 +392,16 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[float
     converged with time to spare, ruin and recreate. Returns (the plan's decision rows, group
     re-plans accepted, ruin-and-recreate moves accepted)."""
     searched, n_acc = improve(eng, start, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=SEARCH_SWEEPS)
+    # once the destination batches have converged: sweeps of station batches, each followed by
+    # destination batches again, while they gain
+    while last and not enough(searched) and time.perf_counter() < until:
+        searched, gained = improve(eng, searched, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=1,
+                                   by_station=True)
+        n_acc += gained
+        if gained == 0:
+            break
+        searched, more = improve(eng, searched, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=1)
+        n_acc += more
     n_lns = 0
     if last and not enough(searched) and time.perf_counter() < until:
         searched, n_lns = ruin_recreate(eng, searched, until, seed=eng.n_cars, enough=enough)
