@@ -354,38 +354,3 @@ def test_station_batches_improve_where_destination_batches_have_converged(data_d
     assert accepted > 0 and better.cost < conv.cost - 1e-6
     assert (eng.S_all[:, None] >= better.U).all()
     assert better.cost == pytest.approx(evaluate(eng, plan_rows(better), np.arange(eng.n_cars)).cost)
-
-
-def test_a_stalled_price_step_returns_to_the_best_prices(data_dir) -> None:  # type: ignore[no-untyped-def]
-    """Three price iterations without a better bound halve the step and put the prices back to the
-    best ones (the steps had overshot from there); a step that follows a better bound moves them."""
-    from solver_core.discretise import Discretisation
-    from solver_core.lagrange.core import Engine
-    from solver_core.lagrange.improve import evaluate, plan_rows
-    from solver_core.solvers.common import split_cars
-    from solver_core.solvers.scalable import _Best, _Dual, _take_step
-    from solver_core.solvers.selfish import start_plans
-
-    p = irish(60, seed=3)
-    disc = Discretisation(p)
-    setups, _ = split_cars(disc)
-    _, selfish, _, _ = start_plans(disc, setups, {})
-    eng = Engine(disc, setups)
-    best = _Best(sim=evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars)))
-    best.upper = best.sim.cost
-    eng.backward()
-    sub, vs, us, wst = eng.sub_values()
-    lower = eng.lower_bound(eng.car_values(), sub)
-    kept = (eng.mu.copy() + 0.01, eng.lam.copy() + 0.02, [x + 0.03 for x in eng.pi])  # the "best" prices
-    dual = _Dual(theta=1.0, stall=2, lower=lower, prices=kept, pending=(lower, False, vs, us, wst))
-    _take_step(eng, best, dual)  # the third without a better bound
-    assert dual.theta == 0.5 and dual.stall == 0
-    np.testing.assert_array_equal(eng.mu, kept[0])
-    np.testing.assert_array_equal(eng.lam, kept[1])
-    assert all(np.array_equal(a, b) for a, b in zip(eng.pi, kept[2], strict=True))
-    assert eng.mu is not kept[0]  # copies: later steps do not move the kept prices
-    eng.backward()
-    sub, vs, us, wst = eng.sub_values()
-    dual.pending = (lower, True, vs, us, wst)
-    _take_step(eng, best, dual)  # after a better bound: a step away from them
-    assert dual.theta == 0.5 and not np.array_equal(eng.lam, kept[1])

@@ -64,10 +64,7 @@ COLGEN_WAIT_CAP = 4
 #: from two tensors (Chicago-Sketch at 1000 cars: 1.2 GB, whose first touch took 2.7 s on this VM,
 #: while one column generation iteration in 5 s gives no more than that DP).
 WAITED_MAX_BYTES = 5e8
-#: First Polyak step factor (halved after 3 iterations without a better bound, and the prices then go
-#: back to the best ones. With a target far above the optimum the first steps overshoot; without the
-#: return the factor could fall to nothing before the bound ever rose: Irish 2000 cars / 15 s ended
-#: at 64.0-76.5k over 11 runs, 73.0-75.6k over 6 with it).
+#: First Polyak step factor (halved after 3 iterations without a better bound).
 FIRST_STEP = 1.0
 #: Capacity-aware primal simulations run every this many price iterations (the search does better).
 PRIMAL_EVERY = 4
@@ -248,11 +245,6 @@ def _take_step(eng: Engine, best: _Best, dual: _Dual) -> None:
     dual.stall = 0 if improved else dual.stall + 1
     if dual.stall >= 3:
         dual.theta, dual.stall = 0.5 * dual.theta, 0
-        if dual.prices is not None:
-            # back to the best prices (the next iteration evaluates them again), a shorter step from there
-            eng.mu, eng.lam = dual.prices[0].copy(), dual.prices[1].copy()
-            eng.pi = [p.copy() for p in dual.prices[2]]
-            return
     _step(eng, eng.simulate(capacity=False), vs, us, wst, best.target() - lower, dual.theta)
 
 
