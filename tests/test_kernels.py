@@ -62,22 +62,34 @@ def test_kernel_matches_numpy_reference(data_dir, make, dtype) -> None:  # type:
     np.testing.assert_array_equal(eng.car_values(), ref_values)
     plan = eng.simulate(capacity=True, record=True)
     assert plan.cost == ref_plan.cost
-    # the waited-steps tensors (waiting priced by slice, into the next slice)
-    ref_w = eng.backward_waited(3, reference=True)
-    got_w = eng.backward_waited(3)
+    # the waited-steps tensors (waiting priced by slice, into the next slice); a third of the cars
+    # have waited 2 steps already and start in that slice
+    eng.w0[::3] = 2
+    ref_waited = eng.waited_values(3, reference=True)
+    got_waited = eng.waited_values(3)
+    assert ref_waited is not None and got_waited is not None
+    ref_w, got_w = ref_waited[1], got_waited[1]
     for rs, gs in zip(ref_w, got_w, strict=True):
         for r, g in zip(rs, gs, strict=True):
             np.testing.assert_array_equal(r[reachable], g[reachable])
         assert not np.array_equal(rs[0], rs[3])  # the slices differ: waiting is priced per slice
-    # a bound's values from two slice buffers in turn are those read off the full slices
+    # each car's value is read off the slice of the steps it has waited, and the same from two
+    # slice buffers used in turn
     expect = eng.entry_cost(eng.mu)
     for b in range(len(eng.blocks)):
         cs = eng._cars_of_block[b]
         s0 = np.minimum(eng.w0[cs], 3)
         for s in np.unique(s0).tolist():
             expect[cs[s0 == s]] += eng.start_values(b, cs[s0 == s], got_w[b][s])
-    np.testing.assert_array_equal(eng.waited_start_values(3), expect)
-    assert eng.waited_start_values(3, deadline=0.0) is None  # past its deadline after the first pass
+    np.testing.assert_array_equal(got_waited[0], expect)
+    from_zero = eng.entry_cost(eng.mu) + np.concatenate(
+        [eng.start_values(b, eng._cars_of_block[b], got_w[b][0]) for b in range(len(eng.blocks))])[
+        np.argsort(np.concatenate(eng._cars_of_block))]
+    assert not np.array_equal(from_zero, expect)  # the cars that waited read another slice
+    two = eng.waited_values(3, keep=False)
+    assert two is not None and two[1] == []
+    np.testing.assert_array_equal(two[0], expect)
+    assert eng.waited_values(3, keep=False, deadline=0.0) is None  # past its deadline after the first pass
 
 
 def test_first_steps_are_the_fewest_driving_steps(data_dir) -> None:  # type: ignore[no-untyped-def]

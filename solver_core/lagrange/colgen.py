@@ -237,25 +237,19 @@ def waited_bound(eng: Engine, cap: int, deadline: float | None = None
                  ) -> tuple[float, np.ndarray, list[list[np.ndarray]]] | None:
     """The lower bound at the engine's (mu, lam) with every car's waiting priced by the waited-steps
     DP (exact up to `cap` waited steps), each car's DP value, and the DP's value tensors; None if
-    the DP would end past `deadline` (`Engine.backward_waited`)."""
-    slices = eng.backward_waited(cap, deadline=deadline)
-    if slices is None:
+    the DP would end past `deadline` (`Engine.waited_values`)."""
+    waited = eng.waited_values(cap, deadline=deadline)
+    if waited is None:
         return None
-    values = eng.entry_cost(eng.mu)
-    for b in range(len(eng.blocks)):
-        cs = eng._cars_of_block[b]
-        s0 = np.minimum(eng.w0[cs], cap)  # each car starts in the slice of the steps it has waited
-        for s in np.unique(s0).tolist():
-            m = cs[s0 == s]
-            values[m] += eng.start_values(b, m, slices[b][s])
+    values, slices = waited
     return eng.lower_bound(values, eng.coupling_minima()[0]), values, slices
 
 
 def waited_lower(eng: Engine, cap: int, deadline: float | None = None) -> float | None:
     """`waited_bound`'s bound alone, from two slice tensors instead of cap + 1 (its time is mostly the
     first touch of fresh memory on large networks); the engine's own value tensors are overwritten."""
-    values = eng.waited_start_values(cap, deadline=deadline)
-    return None if values is None else eng.lower_bound(values, eng.coupling_minima()[0])
+    waited = eng.waited_values(cap, keep=False, deadline=deadline)
+    return None if waited is None else eng.lower_bound(waited[0], eng.coupling_minima()[0])
 
 
 @dataclass

@@ -320,62 +320,47 @@ class Engine:
             Vk.reshape(-1)[at_dest] = 0.0
             V[k, :, P: P + L1, :] = Vk
 
-    def backward_waited(self, cap: int, *, reference: bool = False,
-                        deadline: float | None = None) -> list[list[np.ndarray]] | None:
-        """Per block, value tensors by waited steps s = 0..cap (absolute, W0 included): a waiting step
+    def waited_values(self, cap: int, *, keep: bool = True, reference: bool = False,
+                      deadline: float | None = None) -> tuple[np.ndarray, list[list[np.ndarray]]] | None:
+        """The waited-steps DP, for re-plans and bounds where waiting must be priced per path: per
+        block, value tensors by waited steps s = 0..cap (absolute, W0 included), where a waiting step
         from s costs w_wait*(2s+1), the true quadratic increment, and leads to slice s+1 (slice cap
-        keeps its increment). For re-plans and bounds where waiting must be priced per path; the
-        blocks' own tensors `V` are left as they were. With `deadline`: None as soon as the passes
-        left, each at the time the last one took (its slice's allocation included: the first touch of
-        that much memory can cost more than the pass), would end past it."""
-        f = self.dtype
-        dc = self.drive_costs(self.mu).astype(f)
-        lam_ch = self.charge_prices()
-        out: list[list[np.ndarray]] = []
-        passes_left = (cap + 1) * len(self.blocks)
-        for blk in self.blocks:
-            chc = (blk.cc + lam_ch[:, :, None]).astype(f)
-            slices: list[np.ndarray] = [np.empty(0, dtype=f)] * (cap + 1)
-            for s in range(cap, -1, -1):
-                started = time.perf_counter()
-                slices[s] = np.full(blk.V.shape, INF, dtype=f)  # each pass writes its own slice
-                price = np.full(blk.G, self.w_wait * (2 * s + 1), dtype=f)
-                self._backward_block(blk, price, dc, chc, wait_into=slices[s + 1] if s < cap else None,
-                                     out=slices[s], reference=reference)
-                passes_left -= 1
-                now = time.perf_counter()
-                if deadline is not None and passes_left and now + passes_left * (now - started) > deadline:
-                    return None
-            out.append(slices)
-        return out
-
-    def waited_start_values(self, cap: int, *, deadline: float | None = None) -> np.ndarray | None:
-        """Each car's value in the waited-steps DP of `backward_waited` (at its start, in the slice of
-        the steps it has waited), the same numbers, from two slice buffers used in turn instead of
-        cap + 1: the blocks' own tensors V (overwritten: run `backward` before using them again) and
-        one fresh tensor. For a bound alone (no walks). None past `deadline`, as `backward_waited`."""
+        keeps its increment). Returns each car's value (at its start, in the slice of the steps it has
+        waited) and, with `keep`, every block's slices (the blocks' own tensors V left as they were).
+        Without `keep` (a bound alone) two tensors are used in turn: the blocks' own V, overwritten
+        (run `backward` before using them again), and one fresh. With `deadline`: None as soon as the
+        passes left, each at the time the last one took (its allocation included: the first touch of
+        fresh memory can cost more than the pass), would end past it."""
         f = self.dtype
         dc = self.drive_costs(self.mu).astype(f)
         lam_ch = self.charge_prices()
         values = self.entry_cost(self.mu)
+        kept: list[list[np.ndarray]] = []
         passes_left = (cap + 1) * len(self.blocks)
         for b, blk in enumerate(self.blocks):
             chc = (blk.cc + lam_ch[:, :, None]).astype(f)
             cs = self._cars_of_block[b]
             s0 = np.minimum(self.w0[cs], cap)
-            bufs = (blk.V, np.full(blk.V.shape, INF, dtype=f))
+            spare = None if keep else np.full(blk.V.shape, INF, dtype=f)
+            slices: list[np.ndarray] = [np.empty(0, dtype=f)] * (cap + 1)
             for s in range(cap, -1, -1):
-                started = time.perf_counter()  # the passes left allocate nothing: timed without it
-                out, into = bufs[s % 2], bufs[(s + 1) % 2]
+                started = time.perf_counter()
+                if keep:
+                    slices[s] = np.full(blk.V.shape, INF, dtype=f)  # each pass writes its own slice
+                else:
+                    slices[s] = blk.V if s % 2 == 0 else spare  # the other one holds slice s + 1
                 price = np.full(blk.G, self.w_wait * (2 * s + 1), dtype=f)
-                self._backward_block(blk, price, dc, chc, wait_into=into if s < cap else None, out=out)
+                self._backward_block(blk, price, dc, chc, wait_into=slices[s + 1] if s < cap else None,
+                                     out=slices[s], reference=reference)
                 m = cs[s0 == s]
-                values[m] += self.start_values(b, m, out)
+                values[m] += self.start_values(b, m, slices[s])
                 passes_left -= 1
                 now = time.perf_counter()
                 if deadline is not None and passes_left and now + passes_left * (now - started) > deadline:
                     return None
-        return values
+            if keep:
+                kept.append(slices)
+        return values, kept
 
     # ------------------------------------------------------------------ dual value
     def car_values(self) -> np.ndarray:

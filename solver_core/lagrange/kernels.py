@@ -105,7 +105,7 @@ def forward_walk(V: np.ndarray, P: int, group: np.ndarray, node: np.ndarray, lev
     e_drive = np.empty(n, np.int64)
     v_ch = np.empty(n)
     d_ch = np.empty(n, np.int64)
-    want = np.zeros(n, np.bool_)
+    want = np.empty(n, np.bool_)  # set for every active car before it is read
     wl = np.empty(n, np.int64)
     regret = np.empty(n)
     nr = 0
@@ -207,11 +207,10 @@ def forward_walk(V: np.ndarray, P: int, group: np.ndarray, node: np.ndarray, lev
                 W[c] += 1
                 tnext[c] = k + 1
                 nr = _record(rows, nr, c, k, _WAIT, 0, node[c], level[c])
-        for i in range(m):
-            if not want[i] and not v_wait[i] <= v_drive[i] and not np.isfinite(v_drive[i]):
-                raise RuntimeError("a car has no finite move (model inconsistency)")
         for i in range(m):  # drives
             if not want[i] and not v_wait[i] <= v_drive[i]:
+                if not np.isfinite(v_drive[i]):
+                    raise RuntimeError("a car has no finite move (model inconsistency)")
                 c = act[i]
                 e = e_drive[i]
                 end = min(k + tau[e], H)
@@ -225,8 +224,6 @@ def forward_walk(V: np.ndarray, P: int, group: np.ndarray, node: np.ndarray, lev
                 if k + tau[e] > H:
                     sep[c] += vctg[node[c], level[c], group[c]]
                     done[c] = True
-        for i in range(m):
-            want[i] = False
     return nr
 
 

@@ -108,9 +108,9 @@ def _reinsert(eng: Engine, cur: SimResult, rows: np.ndarray, order: np.ndarray,
         car = np.array([c])
         sub = Engine(eng.disc, [eng.setups[c]])
         set_marginal_prices(eng, sub, others)
-        slices = sub.backward_waited(cap)
-        assert slices is not None  # no deadline given
-        new_rows = walk_waited(sub, 0, slices[0], others.U.copy())
+        waited = sub.waited_values(cap)
+        assert waited is not None  # no deadline given
+        new_rows = walk_waited(sub, 0, waited[1][0], others.U.copy())
         new_rows[:, 0] = c
         others = combined(eng, others, evaluate(eng, new_rows, car))
         kept.append(new_rows)

@@ -303,13 +303,12 @@ def _warm_waited_bound(eng: Engine, best: _Best, dual: _Dual, deadline: float, t
     warm solve can stop as soon as its plan is within the target."""
     if _gap(best) <= target_gap or _waited_cost(eng, dual, 1) > 0.25 * (deadline - time.perf_counter()):
         return
-    waited = waited_lower(eng, COLGEN_WAIT_CAP, deadline)
+    lower = waited_lower(eng, COLGEN_WAIT_CAP, deadline)
     eng.backward()  # the engine's own tensors again (the pending step's walk reads them)
-    if waited is None:
+    if lower is None:
         notes.append("warm start: waiting priced per path at the previous prices abandoned (it would end past "
                      "the deadline)")
         return
-    lower = waited
     notes.append(f"warm start: waiting priced per path at the previous prices: bound {lower:.2f} "
                  f"(price iterations {dual.lower:.2f})")
     if lower > best.lower:
@@ -351,7 +350,8 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
                 _offer(best, chosen)
     else:
         eng.mu, eng.lam = center
-        waited = waited_lower(eng, COLGEN_WAIT_CAP, dual_end)  # the engine's tensors are recomputed below
+        # overwrites the engine's tensors: the next price iteration recomputes them (no pending step)
+        waited = waited_lower(eng, COLGEN_WAIT_CAP, dual_end)
         lower, prices = (-np.inf, None) if waited is None else (waited, center)
         notes.append("waiting priced per path at the best prices: " + (
             "abandoned (it would end past the deadline)" if waited is None
@@ -386,14 +386,13 @@ def _rows_bytes(eng: Engine) -> int:
     return eng.n_cars * (eng.H + 2) * 6 * 8 + 4096
 
 
-def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[float], bool], *,
+def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimResult], bool], *,
             last: bool) -> tuple[np.ndarray, int, int]:
-    """The local search from `start` until `until`: group re-plans, and where `last` and they have
-    converged with time to spare, ruin and recreate. Returns (the plan's decision rows, group
-    re-plans accepted, ruin-and-recreate moves accepted)."""
+    """The local search from `start` until `until`: SEARCH_SWEEPS sweeps of destination batches, and
+    where `last`, sweeps of station batches alternating with destination batches while they gain,
+    then ruin and recreate with the time left. Returns (the plan's decision rows, group re-plans
+    accepted, ruin-and-recreate moves accepted)."""
     searched, n_acc = improve(eng, start, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=SEARCH_SWEEPS)
-    # once the destination batches have converged: sweeps of station batches, each followed by
-    # destination batches again, while they gain
     while last and not enough(searched) and time.perf_counter() < until:
         searched, gained = improve(eng, searched, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=1,
                                    by_station=True)
