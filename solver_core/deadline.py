@@ -22,7 +22,7 @@ class DeadlineExceeded(RuntimeError):
 
 def _fresh_highs_threads() -> None:
     """HiGHS keeps a global thread pool; a fork copies its state but not its threads, so a parent that
-    has run HiGHS (the scalable solver's column generation) leaves the child a pool that fails every
+    has run HiGHS (the scalable solver's MIP over generated plans) leaves the child a pool that fails every
     solve. The child starts a pool of its own."""
     highspy = sys.modules.get("highspy")
     if highspy is not None:

@@ -119,25 +119,24 @@ def test_converged_bound_is_the_master_lp_and_below_the_optimum(data_dir, make) 
     assert cg.lp_value <= ex.objective + 1e-6 * abs(ex.objective)  # a relaxation of the exact model
 
 
-def test_solver_reports_the_column_generation_bound(data_dir) -> None:  # type: ignore[no-untyped-def]
+def test_solver_chooses_among_the_plans_its_stronger_price_iterations_generated(data_dir) -> None:  # type: ignore[no-untyped-def]
+    from solver_core.check import check_schedule
     from solver_core.solvers.scalable import solve_scalable
 
     p = sioux_falls(60, seed=1, chargers=1, station_fraction=0.1, departure_window_min=15, energy_min=0.15,
                     energy_max=0.35)
-    s = solve_scalable(p, time_limit=8, target_gap=1e-4)
-    note = next(n for n in s.notes if n.startswith("column generation"))
-    colgen = float(note.split(" bound ")[1].split(" ")[0])
-    price = float(note.split("price iterations ")[1].split(")")[0])
-    assert s.bound is not None and s.objective is not None and s.bound <= s.objective
-    # on this congested case it lifts the bound (measured 805.6-806.4 against 802.6) and that is the
-    # bound the schedule states
-    assert colgen > price + 1.0
-    assert s.bound == pytest.approx(colgen, abs=0.01)
+    s = solve_scalable(p, time_limit=6, target_gap=1e-4)
+    note = next(n for n in s.notes if n.startswith("best choice of their"))
+    chosen = float(note.split(" plans: ")[1].split(" ")[0])
+    served = int(s.notes[0].split(" over ")[1].split(" ")[0])
+    assert int(note.split("best choice of their ")[1].split(" ")[0]) > 2 * served  # more than the start plans
+    assert s.bound is not None and s.objective is not None and s.bound <= s.objective <= chosen + 0.01  # the note rounds to cents
+    assert not check_schedule(p, s)
 
 
 def test_exact_solves_in_a_forked_child_after_highs_ran_in_this_process() -> None:
     """A fork copies HiGHS's thread-pool state but not its threads: without a fresh pool in the child,
-    the exact solver's child fails every solve once this process has run HiGHS (column generation)."""
+    the exact solver's child fails every solve once this process has run HiGHS (a master LP)."""
     eng, rows = _engine(_tight())
     m = Master(eng)
     m.add(columns_of(eng, rows, np.arange(eng.n_cars)))

@@ -233,6 +233,20 @@ class Master:
         return np.concatenate([self.columns[i].rows for i in chosen.tolist()])
 
 
+def master_of(eng: Engine, plans: list[np.ndarray]) -> Master:
+    """A master holding every car's plan in each of `plans` (decision rows), its congestion segments
+    sized by the most cars any of them puts on each cell."""
+    start = [columns_of(eng, rows, np.arange(eng.n_cars)) for rows in plans]
+    counts = np.zeros((len(plans), eng.E * eng.H))  # cars per edge cell in each plan
+    for i, cols in enumerate(start):
+        for col in cols:
+            counts[i, col.edge_cells] += col.edge_counts
+    master = Master(eng, counts.max(axis=0).reshape(eng.E, eng.H))
+    for cols in start:
+        master.add(cols)
+    return master
+
+
 def waited_bound(eng: Engine, cap: int, deadline: float | None = None
                  ) -> tuple[float, np.ndarray, list[list[np.ndarray]]] | None:
     """The lower bound at the engine's (mu, lam) with every car's waiting priced by the waited-steps
@@ -275,14 +289,7 @@ def refine_bound(eng: Engine, plans: list[np.ndarray], center: tuple[np.ndarray,
     with integral plan weights (`Master.best_integer`, after two iterations or more): a plan within
     capacity from the held plans."""
     lp_deadline = deadline - integer_seconds
-    start = [columns_of(eng, rows, np.arange(eng.n_cars)) for rows in plans]
-    counts = np.zeros((len(plans), eng.E * eng.H))  # cars per edge cell in each plan
-    for i, cols in enumerate(start):
-        for col in cols:
-            counts[i, col.edge_cells] += col.edge_counts
-    master = Master(eng, counts.max(axis=0).reshape(eng.E, eng.H))
-    for cols in start:
-        master.add(cols)
+    master = master_of(eng, plans)
     best = ColgenResult(-np.inf, None, 0, len(master.columns), float("nan"), False)
     alpha = SMOOTHING
     per_iter = first_estimate

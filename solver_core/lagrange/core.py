@@ -320,8 +320,8 @@ class Engine:
             Vk.reshape(-1)[at_dest] = 0.0
             V[k, :, P: P + L1, :] = Vk
 
-    def waited_values(self, cap: int, *, keep: bool = True, reference: bool = False,
-                      deadline: float | None = None) -> tuple[np.ndarray, list[list[np.ndarray]]] | None:
+    def waited_values(self, cap: int, *, keep: bool = True, reference: bool = False, deadline: float | None = None,
+                      into: list[list[np.ndarray]] | None = None) -> tuple[np.ndarray, list[list[np.ndarray]]] | None:
         """The waited-steps DP, for re-plans and bounds where waiting must be priced per path: per
         block, value tensors by waited steps s = 0..cap (absolute, W0 included), where a waiting step
         from s costs w_wait*(2s+1), the true quadratic increment, and leads to slice s+1 (slice cap
@@ -330,7 +330,9 @@ class Engine:
         Without `keep` (a bound alone) two tensors are used in turn: the blocks' own V, overwritten
         (run `backward` before using them again), and one fresh. With `deadline`: None as soon as the
         passes left, each at the time the last one took (its allocation included: the first touch of
-        fresh memory can cost more than the pass), would end past it."""
+        fresh memory can cost more than the pass), would end past it. `into`: the slices of an earlier
+        call with the same `cap` and `keep`, written over instead of allocated anew (the states a pass
+        skips are unreachable from every car's start, so what they held before is never read)."""
         f = self.dtype
         dc = self.drive_costs(self.mu).astype(f)
         lam_ch = self.charge_prices()
@@ -345,7 +347,9 @@ class Engine:
             slices: list[np.ndarray] = [np.empty(0, dtype=f)] * (cap + 1)
             for s in range(cap, -1, -1):
                 started = time.perf_counter()
-                if keep:
+                if keep and into is not None:
+                    slices[s] = into[b][s]
+                elif keep:
                     slices[s] = np.full(blk.V.shape, INF, dtype=f)  # each pass writes its own slice
                 else:
                     slices[s] = blk.V if s % 2 == 0 else spare  # the other one holds slice s + 1

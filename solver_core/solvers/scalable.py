@@ -31,9 +31,10 @@ import numpy as np
 from solver_core.deadline import DeadlineExceeded, Forked, LatestValue, can_fork
 from solver_core.discretise import Discretisation
 from solver_core.lagrange.assemble import car_paths
-from solver_core.lagrange.colgen import refine_bound, waited_lower
+from solver_core.lagrange.colgen import columns_of, master_of, waited_lower
 from solver_core.lagrange.core import K_CHARGE, K_DRIVE, K_WAIT, Engine, SimResult
 from solver_core.lagrange.improve import evaluate, improve, plan_rows
+from solver_core.lagrange.strong import strong_prices
 from solver_core.lagrange.waited import ruin_recreate
 from solver_core.plan import assemble_schedule
 from solver_core.problem import Problem
@@ -51,19 +52,30 @@ SEARCH_BATCH = 8
 #: batches (Irish, 5 s at 1000 / 15 s at 2000 cars, seeds 1-2: plans of 41.13k / 39.44k / 93.18k /
 #: 90.00k with 3, against 41.24k / 39.64k / 94.61k / 91.39k with destination batches alone).
 SEARCH_SWEEPS = 3
-#: Part of the price share given to a bound with waiting priced per plan after the price iterations
-#: (column generation, `lagrange.colgen`, or where that does not fit one waited-steps DP).
-COLGEN_SHARE = 0.5
-#: Part of the column generation's window given to choosing one generated plan per car (a MIP).
-INTEGER_SHARE = 0.3
-#: Waited steps the column generation's pricing DP tracks exactly (its cost grows with it; 4 gave the
-#: bound of 8 on Irish 100 cars).
-COLGEN_WAIT_CAP = 4
-#: Memory column generation's waited-steps DP may take for its value tensors (COLGEN_WAIT_CAP + 1
-#: copies of the engine's); beyond it the stronger bound is one waited-steps DP at the best prices,
-#: from two tensors (Chicago-Sketch at 1000 cars: 1.2 GB, whose first touch took 2.7 s on this VM,
-#: while one column generation iteration in 5 s gives no more than that DP).
+#: Part of the price share given to price iterations on the relaxation with waiting priced per path
+#: (`lagrange.strong`) once the price iterations with a shared waiting price have levelled off
+#: (Irish 1000 cars / 5 s, seeds 1-2, 4 waited steps: bounds 36.98k / 35.51k with 0.7, 36.79k / 35.47k
+#: with 0.5). Column generation (`lagrange.colgen`) climbs to the same bound in fewer iterations, but
+#: its master LP takes seconds from a few hundred cars, and in 5-6 s it gave lower bounds at every
+#: size measured (Sioux Falls congested, 60 / 100 / 100 / 200 cars: 805.9 / 1082.4 / 2208.4 / 3874.5
+#: against 808.7 / 1086.7 / 2253.0 / 4203.1 here).
+STRONG_SHARE = 0.7
+#: Waited steps they track exactly (fewer where WAITED_MAX_BYTES would not hold cap + 1 value
+#: tensors). After 80 iterations at Irish 1000 cars: 37.37k with 4, 38.05k with 12; in the budgets,
+#: Irish 1000 / 2000 cars and Sioux Falls 1000 / 2000 cars (seed 1): gaps 9.5 / 14.1 / 3.1 / 15.2 %
+#: with 8, 9.4 / 15.6 / 3.7 / 18.9 % with 4.
+STRONG_WAIT_CAP = 8
+#: Memory their value tensors may take (cap + 1 copies of the engine's); below two waited steps the
+#: stronger bound is one waited-steps DP at the best prices, from two tensors (Chicago-Sketch at 1000
+#: cars: 245 MB a tensor, whose first touch costs about 0.5 s on this VM).
 WAITED_MAX_BYTES = 5e8
+#: Waited steps of that single DP, and of the warm start's bound at the previous prices.
+WAITED_BOUND_CAP = 4
+#: Up to this many cars the last INTEGER_SHARE of the stronger iterations' window chooses one of the
+#: plans they generated per car (a MIP over them, the start plans and the search's best; beyond a few
+#: hundred cars HiGHS finds no usable choice in seconds).
+MIP_MAX_CARS = 300
+INTEGER_SHARE = 0.3
 #: First Polyak step factor (halved after 3 iterations without a better bound).
 FIRST_STEP = 1.0
 #: Capacity-aware primal simulations run every this many price iterations (the search does better).
@@ -279,21 +291,19 @@ def _dual_loop(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_ga
         dual.per_iter = now - t if dual.per_iter == 0.0 else 0.5 * (dual.per_iter + now - t)
 
 
-def _waited_cost(eng: Engine, dual: _Dual, fresh_tensors: int) -> float:
-    """Expected seconds of the waited-steps DP: COLGEN_WAIT_CAP + 1 backward passes and the allocation
-    of `fresh_tensors` value tensors (at the rate measured when the engine's own were made: the first
+def _waited_cost(eng: Engine, dual: _Dual, fresh_tensors: int, cap: int = WAITED_BOUND_CAP) -> float:
+    """Expected seconds of the waited-steps DP: cap + 1 backward passes and the allocation of
+    `fresh_tensors` value tensors (at the rate measured when the engine's own were made: the first
     touch of fresh memory can cost more than a pass over it), with a margin."""
     fresh = eng.fresh_s_per_byte * sum(blk.V.nbytes for blk in eng.blocks)
-    return 1.2 * ((COLGEN_WAIT_CAP + 1) * dual.per_backward + fresh_tensors * fresh)
+    return 1.2 * ((cap + 1) * dual.per_backward + fresh_tensors * fresh)
 
 
-def _waited_fits(eng: Engine, notes: list[str]) -> bool:
-    """Whether column generation's waited-steps tensors fit in `WAITED_MAX_BYTES` (a note says when not)."""
-    slices_bytes = (COLGEN_WAIT_CAP + 1) * sum(blk.V.nbytes for blk in eng.blocks)
-    if slices_bytes <= WAITED_MAX_BYTES:
-        return True
-    notes.append(f"no column generation: its pricing DP's value tensors would take {slices_bytes / 1e9:.1f} GB")
-    return False
+def _strong_cap(eng: Engine) -> int:
+    """Waited steps the stronger price iterations can track: STRONG_WAIT_CAP, or fewer where its
+    cap + 1 value tensors would pass WAITED_MAX_BYTES."""
+    tensor_bytes = max(1, sum(blk.V.nbytes for blk in eng.blocks))
+    return min(STRONG_WAIT_CAP, int(WAITED_MAX_BYTES // tensor_bytes) - 1)
 
 
 def _warm_waited_bound(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_gap: float,
@@ -303,7 +313,7 @@ def _warm_waited_bound(eng: Engine, best: _Best, dual: _Dual, deadline: float, t
     warm solve can stop as soon as its plan is within the target."""
     if _gap(best) <= target_gap or _waited_cost(eng, dual, 1) > 0.25 * (deadline - time.perf_counter()):
         return
-    lower = waited_lower(eng, COLGEN_WAIT_CAP, deadline)
+    lower = waited_lower(eng, WAITED_BOUND_CAP, deadline)
     eng.backward()  # the engine's own tensors again (the pending step's walk reads them)
     if lower is None:
         notes.append("warm start: waiting priced per path at the previous prices abandoned (it would end past "
@@ -316,17 +326,21 @@ def _warm_waited_bound(eng: Engine, best: _Best, dual: _Dual, deadline: float, t
 
 
 def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult, dual_end: float,
-                      window: float, target_gap: float, max_iterations: int, notes: list[str]) -> None:
-    """The price iterations until `dual_end`, the last `window` seconds of them given to a stronger
-    bound with waiting priced per plan: column generation where two of its iterations fit, else one
-    waited-steps DP at the best prices where that fits (only its own time is taken from the price
-    iterations), else nothing."""
+                      share: float, target_gap: float, max_iterations: int, notes: list[str]) -> None:
+    """The price iterations until `dual_end` (`share` seconds of the budget are theirs), the last
+    STRONG_SHARE of them given to price iterations on the relaxation with waiting priced per path
+    where three of those fit (up to MIP_MAX_CARS cars the last INTEGER_SHARE of that window chooses
+    one of the plans they generated per car, a MIP), else to one waited-steps DP at the best prices
+    where that fits (only its own time is taken from the price iterations), else to nothing."""
+    window = STRONG_SHARE * share
     waited_cost = _waited_cost(eng, dual, 1)
-    colgen_cost = _waited_cost(eng, dual, COLGEN_WAIT_CAP + 1) + 2 * dual.per_iter  # and the LP, columns, walks
-    mode = "colgen" if 2 * colgen_cost <= window else "waited" if waited_cost <= window else ""
-    if mode == "colgen" and not _waited_fits(eng, notes):
-        mode = "waited" if waited_cost <= window else ""
-    reserve = window if mode == "colgen" else waited_cost if mode == "waited" else 0.0
+    cap = _strong_cap(eng)
+    strong_cost = _waited_cost(eng, dual, cap + 1, cap) + 2 * dual.per_iter  # and the walks
+    mode = "strong" if cap >= 2 and 3 * strong_cost <= window else "waited" if waited_cost <= window else ""
+    if not mode and cap < 2:
+        notes.append(f"no price iterations with waiting priced per path: their value tensors would take "
+                     f"{3 * sum(blk.V.nbytes for blk in eng.blocks) / 1e9:.1f} GB")
+    reserve = window if mode == "strong" else waited_cost if mode == "waited" else 0.0
     first_lower = dual.lower
     _dual_loop(eng, best, dual, dual_end - reserve, target_gap, max_iterations)
     if mode == "waited" and dual.lower <= first_lower:
@@ -336,22 +350,27 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     if not mode or _gap(best) <= target_gap or best.sim is None or dual.prices is None:
         return
     center = (dual.prices[0].copy(), dual.prices[1].copy())
-    if mode == "colgen":
-        cg = refine_bound(eng, [plan_rows(best.sim), plan_rows(selfish)], center, dual_end, cap=COLGEN_WAIT_CAP,
-                          first_estimate=colgen_cost, integer_seconds=INTEGER_SHARE * window)
-        lower, prices = cg.lower, cg.prices
-        if cg.iterations:
-            notes.append(f"column generation: {cg.iterations} iterations, {cg.columns} plans, bound {lower:.2f} "
-                         f"(price iterations {dual.lower:.2f})" + (", converged" if cg.converged else ""))
-        if cg.plan is not None:
-            chosen = evaluate(eng, cg.plan, np.arange(eng.n_cars))
-            if (chosen.U - eng.S_all[:, None]).max(initial=0) <= 0:  # within capacity by construction
-                notes.append(f"best choice of the generated plans: {chosen.cost:.2f} (plan so far {best.target():.2f})")
-                _offer(best, chosen)
+    if mode == "strong":
+        master = master_of(eng, [plan_rows(best.sim), plan_rows(selfish)]) if eng.n_cars <= MIP_MAX_CARS else None
+        integer_s = INTEGER_SHARE * (dual_end - time.perf_counter()) if master is not None else 0.0
+        collect = None if master is None else (lambda rows: master.add(columns_of(eng, rows, np.arange(eng.n_cars))))
+        st = strong_prices(eng, center, dual_end - integer_s, best.target, cap=cap, first_estimate=strong_cost,
+                           on_plans=collect)
+        lower, prices = st.lower, st.prices
+        notes.append(f"price iterations with waiting priced per path (exact to {cap} waited steps): "
+                     f"{st.iterations}, bound {lower:.2f} (price iterations {dual.lower:.2f})")
+        if master is not None and st.iterations:
+            chosen_rows = master.best_integer(dual_end - time.perf_counter())
+            if chosen_rows is not None:
+                chosen = evaluate(eng, chosen_rows, np.arange(eng.n_cars))
+                if (chosen.U - eng.S_all[:, None]).max(initial=0) <= 0:  # within capacity by construction
+                    notes.append(f"best choice of their {len(master.columns)} plans: {chosen.cost:.2f} "
+                                 f"(plan so far {best.target():.2f})")
+                    _offer(best, chosen)
     else:
         eng.mu, eng.lam = center
         # overwrites the engine's tensors: the next price iteration recomputes them (no pending step)
-        waited = waited_lower(eng, COLGEN_WAIT_CAP, dual_end)
+        waited = waited_lower(eng, WAITED_BOUND_CAP, dual_end)
         lower, prices = (-np.inf, None) if waited is None else (waited, center)
         notes.append("waiting priced per path at the best prices: " + (
             "abandoned (it would end past the deadline)" if waited is None
@@ -461,7 +480,7 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
         child = Forked(lambda: _search(eng, start, deadline - CHILD_MARGIN * remaining,
                                        _enough(target_gap, shared, latest, POST_EVERY * remaining), last=True))
         try:
-            _bound_refinement(eng, best, dual, selfish, deadline, COLGEN_SHARE * remaining, target_gap,
+            _bound_refinement(eng, best, dual, selfish, deadline, remaining, target_gap,
                               max_iterations, notes)
             _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)
         except BaseException:
@@ -494,7 +513,7 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
 
         accepted, _ = search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
         dual_end = deadline - (1.0 - FIRST_SEARCH_SHARE) * search_share * remaining
-        _bound_refinement(eng, best, dual, selfish, dual_end, COLGEN_SHARE * (1.0 - search_share) * remaining,
+        _bound_refinement(eng, best, dual, selfish, dual_end, (1.0 - search_share) * remaining,
                           target_gap, max_iterations, notes)
         more, lns_accepted = search(deadline, last=True)
         accepted += more

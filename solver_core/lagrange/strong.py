@@ -1,0 +1,99 @@
+"""Price iterations on the stronger relaxation, where each car's waiting is priced per path.
+
+The price iterations of `solvers/scalable.py` price a car's waiting by one multiplier per destination
+group, so their dual is the bound of the relaxation in which a car may mix a plan that waits long
+with one that does not and pay the convex waiting cost at the average: at 1000 Irish cars it levels
+off near 36.6k while the relaxation with waiting exact per plan certifies 38.85k. Here the car's
+sub-problem is the waited-steps DP (`Engine.waited_values`: waiting exact up to `cap` waited steps,
+each further one at the cap's increment), so the same Polyak subgradient steps on the congestion
+and station prices (mu, lam) climb towards that stronger bound. Column generation reaches the same
+bound in fewer iterations but its master LP takes seconds at 500 cars and more; one iteration here
+is one waited-steps DP and one walk of every car (0.2-0.3 s at 1000 Irish cars, cap 8).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from solver_core.lagrange.core import INF, Engine
+from solver_core.lagrange.improve import evaluate
+from solver_core.lagrange.waited import walk_waited
+
+#: The first step's fraction of the Polyak step: the target is a plan's cost, well above the bound this
+#: relaxation reaches, and longer steps zigzag (Irish 1000 cars / 5 s, seeds 1-2: bounds 37.06k /
+#: 35.56k with 0.125, 36.97k / 35.45k with 0.25, 36.98k / 35.45k with 0.5).
+FIRST_THETA = 0.125
+#: iterations without a better bound before the step is halved
+STALL = 3
+
+
+@dataclass
+class StrongResult:
+    lower: float  # best bound found (-inf if none)
+    prices: tuple[np.ndarray, np.ndarray] | None  # (mu, lam) of `lower`
+    iterations: int
+
+
+def best_responses(eng: Engine, slices: list[list[np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Edge counts v (E, H), station counts U (stations, H) and decision rows of every car's cheapest
+    plan along the waited-steps value tensors `slices` (capacity ignored: the relaxation's own best
+    responses)."""
+    dc, lam_ch = eng.drive_costs(eng.mu), eng.charge_prices()
+    rows = np.concatenate([walk_waited(eng, c, slices[eng.block_of[c]], None, dc, lam_ch) for c in range(eng.n_cars)])
+    sim = evaluate(eng, rows, np.arange(eng.n_cars))
+    return sim.v, sim.U, rows
+
+
+def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: float, target: Callable[[], float],
+                  *, cap: int, first_estimate: float = 0.0, max_iterations: int = 1000,
+                  on_plans: Callable[[np.ndarray], object] | None = None) -> StrongResult:
+    """Polyak subgradient steps on (mu, lam) from `center` towards `target()` (the best plan's cost,
+    read at each step), with each car priced by the waited-steps DP up to `cap` waited steps, until
+    no iteration fits before `deadline` (judged by the last ones' time; none is started unless
+    `first_estimate`, the first with its tensors' allocation, fits).
+    Leaves the engine's (mu, lam) at the best bound's prices when one was found (its value tensors are
+    not those of any price: run `backward` before reading them). `on_plans` is shown each iteration's
+    best responses (decision rows of every car), e.g. to collect them as columns."""
+    best = StrongResult(-np.inf, None, 0)
+    eng.mu, eng.lam = center[0].copy(), center[1].copy()
+    theta, stall = FIRST_THETA, 0
+    if time.perf_counter() + first_estimate > deadline:
+        return best
+    # the slices are allocated once, outside the iterations' timing: the first touch of fresh memory
+    # can cost more than the passes over it (1 s for 0.5 GB on this VM, 0.1 s for the same reused)
+    slices = [[np.full(blk.V.shape, INF, dtype=eng.dtype) for _ in range(cap + 1)] for blk in eng.blocks]
+    per_iter = 0.0
+    while best.iterations < max_iterations and (started := time.perf_counter()) + per_iter <= deadline:
+        waited = eng.waited_values(cap, deadline=deadline, into=slices)
+        if waited is None:
+            break  # the DP would end past the deadline
+        values, slices = waited
+        minima, v_star, u_star = eng.coupling_minima()
+        lower = eng.lower_bound(values, minima)
+        best.iterations += 1
+        if lower > best.lower:
+            best.lower, best.prices, stall = lower, (eng.mu.copy(), eng.lam.copy()), 0
+        else:
+            stall += 1
+            if stall >= STALL:
+                theta, stall = 0.5 * theta, 0
+        v, u, rows = best_responses(eng, slices)
+        if on_plans is not None:
+            on_plans(rows)
+        g_mu = v - v_star if eng.w_cong > 0 else np.zeros_like(eng.mu)
+        g_lam = (u - u_star).astype(float)
+        norm2 = float((g_mu**2).sum() + (g_lam**2).sum())
+        if norm2 <= 0:
+            break  # the best responses are the copies' minimisers: this bound is the relaxation's best
+        step = theta * max(target() - lower, 1e-9) / norm2
+        eng.mu = eng.mu + step * g_mu
+        eng.lam = eng.lam + step * g_lam
+        now = time.perf_counter()
+        per_iter = now - started if best.iterations == 1 else 0.5 * (per_iter + now - started)
+    if best.prices is not None:
+        eng.mu, eng.lam = best.prices[0].copy(), best.prices[1].copy()
+    return best

@@ -1,0 +1,108 @@
+"""Price iterations on the relaxation with waiting priced per path (`lagrange.strong`): their bound is
+below the exact optimum and below the Dantzig-Wolfe bound of the same relaxation (column generation,
+converged), above the price iterations' bound at the same start, and the solver states it."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from solver_core.check import check_schedule
+from solver_core.discretise import Discretisation
+from solver_core.lagrange.colgen import refine_bound, waited_bound
+from solver_core.lagrange.core import VALUE_RTOL, Engine
+from solver_core.lagrange.improve import evaluate, plan_rows
+from solver_core.lagrange.strong import best_responses, strong_prices
+from solver_core.problem import Problem
+from solver_core.scenarios import sioux_falls
+from solver_core.solvers import scalable
+from solver_core.solvers.common import split_cars
+from solver_core.solvers.registry import solve
+from solver_core.solvers.selfish import selfish_plan
+from tests.builders import at_node, line_network, problem
+
+
+def _engine(p: Problem) -> tuple[Engine, np.ndarray]:
+    disc = Discretisation(p)
+    setups, _ = split_cars(disc)
+    return Engine(disc, setups), plan_rows(selfish_plan(disc, setups)[1])
+
+
+def _tight() -> Problem:
+    return problem(line_network((1, 0, 0), length_km=60.0), [at_node(f"c{i}", "n0", "n2", 12.0) for i in range(3)],
+                   horizon=30)
+
+
+def _congested() -> Problem:
+    return sioux_falls(60, seed=1, chargers=1, station_fraction=0.1, departure_window_min=15, energy_min=0.15,
+                       energy_max=0.35)
+
+
+def test_slices_written_over_give_the_values_of_fresh_ones(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """`waited_values(into=...)` over slices that hold another price's values: the same car values and
+    the same best responses as fresh slices (the states a pass skips are never read)."""
+    eng, _ = _engine(_congested())
+    eng.lam = np.where(np.arange(eng.H)[None, :] % 3 == 0, 40.0, -5.0) * np.ones((eng.st_all.size, 1))
+    old = eng.waited_values(6)
+    assert old is not None
+    eng.lam = eng.lam[:, ::-1].copy()
+    eng.mu = eng.mu + 0.3
+    fresh = eng.waited_values(6)
+    reused = eng.waited_values(6, into=old[1])
+    assert fresh is not None and reused is not None
+    assert all(a is b for a, b in zip(reused[1][0], old[1][0], strict=True))  # written over, not allocated
+    assert np.array_equal(fresh[0], reused[0])
+    assert not np.array_equal(fresh[0], old[0][0])  # the prices did change the values
+    for got, want in zip(best_responses(eng, reused[1]), best_responses(eng, fresh[1]), strict=True):
+        assert np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("make", [_tight, lambda: sioux_falls(5, seed=3, horizon=24)])
+def test_bound_is_below_the_optimum_and_the_converged_column_generation(data_dir, make) -> None:  # type: ignore[no-untyped-def]
+    p = make()
+    ex = solve(p, "exact", time_limit=120)
+    assert ex.status.termination.value == "optimal" and ex.objective is not None
+    eng, rows = _engine(p)
+    plan = evaluate(eng, rows, np.arange(eng.n_cars))
+    center = (eng.mu.copy(), eng.lam.copy())
+    at_center = waited_bound(eng, eng.H)[0]
+    st = strong_prices(eng, center, time.perf_counter() + 30, lambda: plan.cost, cap=eng.H, max_iterations=60)
+    assert st.iterations == 60 and st.prices is not None
+    assert st.lower >= at_center  # its first iteration is at the centre
+    assert st.lower <= ex.objective + 1e-6 * abs(ex.objective)
+    # the engine is left at the best prices: the bound there is the one returned
+    assert waited_bound(eng, eng.H)[0] == pytest.approx(st.lower, rel=1e-9)
+    # the same relaxation's best bound (waiting exact: cap = H) by the other method
+    cg = refine_bound(eng, [rows], center, time.perf_counter() + 60, cap=eng.H)
+    assert cg.converged
+    assert st.lower <= cg.lp_value + 5 * VALUE_RTOL * abs(cg.lp_value)
+
+
+def test_iterations_lift_the_bound_above_the_price_iterations(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """On a congested case, 30 iterations lift the bound well above its value at their start (measured:
+    805.9 against 793.3; the price iterations' bound at that start is 785.2)."""
+    p = _congested()
+    eng, rows = _engine(p)
+    plan = evaluate(eng, rows, np.arange(eng.n_cars))
+    scalable._init_prices_from(eng, plan)
+    center = (eng.mu.copy(), eng.lam.copy())
+    at_center = waited_bound(eng, 8)[0]
+    st = strong_prices(eng, center, time.perf_counter() + 60, lambda: plan.cost, cap=8, max_iterations=30)
+    assert st.iterations == 30
+    assert st.lower > at_center + 5.0
+
+
+def test_solver_states_the_stronger_bound(data_dir) -> None:  # type: ignore[no-untyped-def]
+    p = _congested()
+    s = scalable.solve_scalable(p, time_limit=6, target_gap=1e-4)
+    note = next(n for n in s.notes if n.startswith("price iterations with waiting priced per path"))
+    strong = float(note.split(" bound ")[1].split(" ")[0])
+    weak = float(note.split("(price iterations ")[1].split(")")[0])
+    iterations = int(note.split("waited steps): ")[1].split(",")[0])
+    assert iterations >= 3
+    assert s.bound is not None and s.objective is not None and s.bound <= s.objective
+    assert not check_schedule(p, s)
+    assert s.bound == pytest.approx(max(strong, weak), abs=0.01)
+    assert strong > weak + 2.0  # on this congested case (measured: 808.7 against 802.4)
