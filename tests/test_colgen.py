@@ -130,7 +130,8 @@ def test_solver_chooses_among_the_plans_its_stronger_price_iterations_generated(
     chosen = float(note.split(" plans: ")[1].split(" ")[0])
     served = int(s.notes[0].split(" over ")[1].split(" ")[0])
     assert int(note.split("best choice of their ")[1].split(" ")[0]) > 2 * served  # more than the start plans
-    assert s.bound is not None and s.objective is not None and s.bound <= s.objective <= chosen + 0.01  # the note rounds to cents
+    assert s.bound is not None and s.objective is not None
+    assert s.bound <= s.objective <= chosen + 0.01  # the note rounds to cents
     assert not check_schedule(p, s)
 
 

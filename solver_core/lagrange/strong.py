@@ -23,9 +23,9 @@ from solver_core.lagrange.core import INF, Engine
 from solver_core.lagrange.improve import evaluate
 from solver_core.lagrange.waited import walk_waited
 
-#: The first step's fraction of the Polyak step: the target is a plan's cost, well above the bound this
-#: relaxation reaches, and longer steps zigzag (Irish 1000 cars / 5 s, seeds 1-2: bounds 37.06k /
-#: 35.56k with 0.125, 36.97k / 35.45k with 0.25, 36.98k / 35.45k with 0.5).
+#: The first step's fraction of each block's Polyak step: the target is a plan's cost, well above the
+#: bound this relaxation reaches, and longer steps zigzag (Irish 1000 cars / 5 s, seeds 1-2: bounds
+#: 37.30k / 35.87k with 0.125, 37.00k / 35.72k with 0.25).
 FIRST_THETA = 0.125
 #: iterations without a better bound before the step is halved
 STALL = 3
@@ -86,12 +86,17 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
             on_plans(rows)
         g_mu = v - v_star if eng.w_cong > 0 else np.zeros_like(eng.mu)
         g_lam = (u - u_star).astype(float)
-        norm2 = float((g_mu**2).sum() + (g_lam**2).sum())
-        if norm2 <= 0:
+        n_mu, n_lam = float((g_mu**2).sum()), float((g_lam**2).sum())
+        if n_mu + n_lam <= 0:
             break  # the best responses are the copies' minimisers: this bound is the relaxation's best
-        step = theta * max(target() - lower, 1e-9) / norm2
-        eng.mu = eng.mu + step * g_mu
-        eng.lam = eng.lam + step * g_lam
+        # each block its own Polyak step: the congestion subgradient is several times the station one
+        # (Irish 1000 cars: |g_mu|^2 about 20k, |g_lam|^2 about 3k), and one shared step left the
+        # station prices, which decide who waits, crawling
+        gap = max(target() - lower, 1e-9)
+        if n_mu > 0:
+            eng.mu = eng.mu + (theta * gap / n_mu) * g_mu
+        if n_lam > 0:
+            eng.lam = eng.lam + (theta * gap / n_lam) * g_lam
         now = time.perf_counter()
         per_iter = now - started if best.iterations == 1 else 0.5 * (per_iter + now - started)
     if best.prices is not None:

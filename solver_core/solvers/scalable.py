@@ -53,13 +53,15 @@ SEARCH_BATCH = 8
 #: 90.00k with 3, against 41.24k / 39.64k / 94.61k / 91.39k with destination batches alone).
 SEARCH_SWEEPS = 3
 #: Part of the price share given to price iterations on the relaxation with waiting priced per path
-#: (`lagrange.strong`) once the price iterations with a shared waiting price have levelled off
-#: (Irish 1000 cars / 5 s, seeds 1-2, 4 waited steps: bounds 36.98k / 35.51k with 0.7, 36.79k / 35.47k
-#: with 0.5). Column generation (`lagrange.colgen`) climbs to the same bound in fewer iterations, but
-#: its master LP takes seconds from a few hundred cars, and in 5-6 s it gave lower bounds at every
-#: size measured (Sioux Falls congested, 60 / 100 / 100 / 200 cars: 805.9 / 1082.4 / 2208.4 / 3874.5
-#: against 808.7 / 1086.7 / 2253.0 / 4203.1 here).
-STRONG_SHARE = 0.7
+#: (`lagrange.strong`), after the first bound; the rest goes first to the price iterations with a
+#: shared waiting price, whose own bound levels off well below. All of it (seed 1 of Irish 500 /
+#: 1000 / 2000 cars, seed 2 of 1000 / 2000, Sioux Falls 1000 / 2000): gaps 3.13 / 8.34 / 12.20 /
+#: 8.06 / 11.58 / 2.88 / 13.99 %, against 3.19 / 8.97 / 12.84 / 8.92 / 12.05 / 3.00 / 13.98 % with
+#: 0.7. Column generation (`lagrange.colgen`) climbs to the same bound in fewer iterations, but its
+#: master LP takes seconds from a few hundred cars, and in 5-6 s it gave lower bounds at every size
+#: measured (Sioux Falls congested, 60 / 100 / 100 / 200 cars: 805.9 / 1082.4 / 2208.4 / 3874.5
+#: against 808.7 / 1086.7 / 2253.0 / 4203.1 with price iterations of one shared step).
+STRONG_SHARE = 1.0
 #: Waited steps they track exactly (fewer where WAITED_MAX_BYTES would not hold cap + 1 value
 #: tensors). After 80 iterations at Irish 1000 cars: 37.37k with 4, 38.05k with 12; in the budgets,
 #: Irish 1000 / 2000 cars and Sioux Falls 1000 / 2000 cars (seed 1): gaps 9.5 / 14.1 / 3.1 / 15.2 %
