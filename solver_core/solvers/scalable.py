@@ -62,15 +62,19 @@ SEARCH_SWEEPS = 3
 #: measured (Sioux Falls congested, 60 / 100 / 100 / 200 cars: 805.9 / 1082.4 / 2208.4 / 3874.5
 #: against 808.7 / 1086.7 / 2253.0 / 4203.1 with price iterations of one shared step).
 STRONG_SHARE = 1.0
-#: Waited steps they track exactly (fewer where WAITED_MAX_BYTES would not hold cap + 1 value
-#: tensors). After 80 iterations at Irish 1000 cars: 37.37k with 4, 38.05k with 12; in the budgets,
-#: Irish 1000 / 2000 cars and Sioux Falls 1000 / 2000 cars (seed 1): gaps 9.5 / 14.1 / 3.1 / 15.2 %
-#: with 8, 9.4 / 15.6 / 3.7 / 18.9 % with 4.
-STRONG_WAIT_CAP = 8
-#: Memory their value tensors may take (cap + 1 copies of the engine's); below two waited steps the
-#: stronger bound is one waited-steps DP at the best prices, from two tensors (Chicago-Sketch at 1000
-#: cars: 245 MB a tensor, whose first touch costs about 0.5 s on this VM).
-WAITED_MAX_BYTES = 5e8
+#: Waited steps they track exactly: the most, from STRONG_MIN_CAP to STRONG_MAX_CAP, with which
+#: STRONG_ITERATIONS of them fit in their window (a longer cap prices long waits exactly and lifts the
+#: bound they level off at, but each iteration costs cap + 1 backward passes), fewer only where
+#: WAITED_MAX_BYTES would not hold cap + 1 value tensors. Fixed caps, seed 1: Irish 1000 cars / 5 s
+#: 8.3 % with 8, 9.1 % with 12; Irish 2000 / 15 s 12.2 % with 7, 11.1 % with 12; Sioux Falls 2000 /
+#: 15 s 14.0 % with 8, 11.5 % with 12, 10.7 % with 16.
+STRONG_MIN_CAP = 4
+STRONG_MAX_CAP = 24
+STRONG_ITERATIONS = 16
+#: Memory their value tensors may take; below two waited steps the stronger bound is one waited-steps
+#: DP at the best prices, from two tensors (Chicago-Sketch at 1000 cars: 245 MB a tensor, whose first
+#: touch costs about 0.5 s on this VM).
+WAITED_MAX_BYTES = 1e9
 #: Waited steps of that single DP, and of the warm start's bound at the previous prices.
 WAITED_BOUND_CAP = 4
 #: Up to this many cars the last INTEGER_SHARE of the stronger iterations' window chooses one of the
@@ -301,11 +305,23 @@ def _waited_cost(eng: Engine, dual: _Dual, fresh_tensors: int, cap: int = WAITED
     return 1.2 * ((cap + 1) * dual.per_backward + fresh_tensors * fresh)
 
 
-def _strong_cap(eng: Engine) -> int:
-    """Waited steps the stronger price iterations can track: STRONG_WAIT_CAP, or fewer where its
-    cap + 1 value tensors would pass WAITED_MAX_BYTES."""
+def _strong_cap(eng: Engine, dual: _Dual, window: float) -> int:
+    """Waited steps the stronger price iterations track: the most, up to STRONG_MAX_CAP, with which
+    STRONG_ITERATIONS of them and the first touch of their cap + 1 value tensors fit in `window`, but
+    not below STRONG_MIN_CAP for time; fewer (below 2: none) only where the tensors would pass
+    WAITED_MAX_BYTES."""
     tensor_bytes = max(1, sum(blk.V.nbytes for blk in eng.blocks))
-    return min(STRONG_WAIT_CAP, int(WAITED_MAX_BYTES // tensor_bytes) - 1)
+    cap = min(STRONG_MAX_CAP, int(WAITED_MAX_BYTES // tensor_bytes) - 1)
+    while cap > STRONG_MIN_CAP and (STRONG_ITERATIONS * _strong_cost(eng, dual, cap, fresh=False)
+                                    + _strong_cost(eng, dual, cap) > window):
+        cap -= 1
+    return cap
+
+
+def _strong_cost(eng: Engine, dual: _Dual, cap: int, *, fresh: bool = True) -> float:
+    """Expected seconds of one stronger price iteration: the waited-steps DP (with the allocation of its
+    cap + 1 tensors when `fresh`) and the walks of every car (about two price iterations' walks)."""
+    return _waited_cost(eng, dual, cap + 1 if fresh else 0, cap) + 2 * dual.per_iter
 
 
 def _warm_waited_bound(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_gap: float,
@@ -336,8 +352,8 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     where that fits (only its own time is taken from the price iterations), else to nothing."""
     window = STRONG_SHARE * share
     waited_cost = _waited_cost(eng, dual, 1)
-    cap = _strong_cap(eng)
-    strong_cost = _waited_cost(eng, dual, cap + 1, cap) + 2 * dual.per_iter  # and the walks
+    cap = _strong_cap(eng, dual, window)
+    strong_cost = _strong_cost(eng, dual, cap)
     mode = "strong" if cap >= 2 and 3 * strong_cost <= window else "waited" if waited_cost <= window else ""
     if not mode and cap < 2:
         notes.append(f"no price iterations with waiting priced per path: their value tensors would take "
