@@ -50,14 +50,17 @@ def best_responses(eng: Engine, slices: list[list[np.ndarray]]) -> tuple[np.ndar
 
 def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: float, target: Callable[[], float],
                   *, cap: int, first_estimate: float = 0.0, max_iterations: int = 1000,
-                  on_plans: Callable[[np.ndarray], object] | None = None) -> StrongResult:
+                  on_plans: Callable[[np.ndarray], object] | None = None,
+                  on_bound: Callable[[float, tuple[np.ndarray, np.ndarray]], bool] | None = None) -> StrongResult:
     """Polyak subgradient steps on (mu, lam) from `center` towards `target()` (the best plan's cost,
     read at each step), with each car priced by the waited-steps DP up to `cap` waited steps, until
     no iteration fits before `deadline` (judged by the last ones' time; none is started unless
     `first_estimate`, the first with its tensors' allocation, fits).
     Leaves the engine's (mu, lam) at the best bound's prices when one was found (its value tensors are
     not those of any price: run `backward` before reading them). `on_plans` is shown each iteration's
-    best responses (decision rows of every car), e.g. to collect them as columns."""
+    best responses (decision rows of every car), e.g. to collect them as columns; `on_bound` each
+    better bound and its prices as they are found, and it stops the iterations by returning True.
+    """
     best = StrongResult(-np.inf, None, 0)
     eng.mu, eng.lam = center[0].copy(), center[1].copy()
     theta, stall = FIRST_THETA, 0
@@ -77,6 +80,8 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
         best.iterations += 1
         if lower > best.lower:
             best.lower, best.prices, stall = lower, (eng.mu.copy(), eng.lam.copy()), 0
+            if on_bound is not None and on_bound(lower, best.prices):
+                break
         else:
             stall += 1
             if stall >= STALL:

@@ -372,8 +372,17 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         master = master_of(eng, [plan_rows(best.sim), plan_rows(selfish)]) if eng.n_cars <= MIP_MAX_CARS else None
         integer_s = INTEGER_SHARE * (dual_end - time.perf_counter()) if master is not None else 0.0
         collect = None if master is None else (lambda rows: master.add(columns_of(eng, rows, np.arange(eng.n_cars))))
+
+        def on_bound(lower: float, prices: tuple[np.ndarray, np.ndarray]) -> bool:
+            """Publish a better bound at once (the search child's stop rule reads it); stop at the target."""
+            if lower > best.lower:
+                best.set_lower(lower, (prices[0].copy(), prices[1].copy(), [p.copy() for p in eng.pi]))
+            return _gap(best) <= target_gap
+
         st = strong_prices(eng, center, dual_end - integer_s, best.target, cap=cap, first_estimate=strong_cost,
-                           on_plans=collect)
+                           max_iterations=max(0, max_iterations - best.iterations), on_plans=collect,
+                           on_bound=on_bound)
+        best.iterations += st.iterations  # `max_iterations` counts the price iterations of both kinds
         lower, prices = st.lower, st.prices
         notes.append(f"price iterations with waiting priced per path (exact to {cap} waited steps): "
                      f"{st.iterations}, bound {lower:.2f} (price iterations {dual.lower:.2f})")
