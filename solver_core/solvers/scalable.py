@@ -53,15 +53,18 @@ SEARCH_BATCH = 8
 #: 90.00k with 3, against 41.24k / 39.64k / 94.61k / 91.39k with destination batches alone).
 SEARCH_SWEEPS = 3
 #: Part of the price share given to price iterations on the relaxation with waiting priced per path
-#: (`lagrange.strong`), after the first bound; the rest goes first to the price iterations with a
-#: shared waiting price, whose own bound levels off well below. All of it (seed 1 of Irish 500 /
-#: 1000 / 2000 cars, seed 2 of 1000 / 2000, Sioux Falls 1000 / 2000): gaps 3.13 / 8.34 / 12.20 /
-#: 8.06 / 11.58 / 2.88 / 13.99 %, against 3.19 / 8.97 / 12.84 / 8.92 / 12.05 / 3.00 / 13.98 % with
-#: 0.7. Column generation (`lagrange.colgen`) climbs to the same bound in fewer iterations, but its
-#: master LP takes seconds from a few hundred cars, and in 5-6 s it gave lower bounds at every size
-#: measured (Sioux Falls congested, 60 / 100 / 100 / 200 cars: 805.9 / 1082.4 / 2208.4 / 3874.5
-#: against 808.7 / 1086.7 / 2253.0 / 4203.1 with price iterations of one shared step).
-STRONG_SHARE = 1.0
+#: (`lagrange.strong`); the first part goes to the price iterations with a shared waiting price,
+#: which are 5-25 times cheaper and reach the target alone on light loads (Irish 10 / 100 cars: 1.0
+#: / 1.7 % in 0.06 / 0.24 s; 1.9 / 1.8 % in 2.2 / 1.9 s with all of the share to the stronger ones),
+#: but level off well below on heavy ones. Seed 1 of Irish 500 / 1000 / 2000 cars, seed 2 of 1000 /
+#: 2000, Sioux Falls 1000 / 2000: gaps 2.99 / 8.37 / 11.27 / 8.38 / 11.09 / 2.95 / 10.15 % with
+#: 0.95, 3.01 / 8.18 / 11.43 / 8.33 / 10.87 / 3.15 / 11.09 % with 0.85 (with one run each, the
+#: differences are within the runs' spread). Column generation (`lagrange.colgen`) climbs to the
+#: same bound in fewer iterations, but its master LP takes seconds from a few hundred cars, and in
+#: 5-6 s it gave lower bounds at every size measured (Sioux Falls congested, 60 / 100 / 100 / 200
+#: cars: 805.9 / 1082.4 / 2208.4 / 3874.5 against 808.7 / 1086.7 / 2253.0 / 4203.1 with price
+#: iterations of one shared step).
+STRONG_SHARE = 0.95
 #: Waited steps they track exactly: the most, from STRONG_MIN_CAP to STRONG_MAX_CAP, with which
 #: STRONG_ITERATIONS of them fit in their window (a longer cap prices long waits exactly and lifts the
 #: bound they level off at, but each iteration costs cap + 1 backward passes), fewer only where
@@ -305,13 +308,14 @@ def _waited_cost(eng: Engine, dual: _Dual, fresh_tensors: int, cap: int = WAITED
     return 1.2 * ((cap + 1) * dual.per_backward + fresh_tensors * fresh)
 
 
-def _strong_cap(eng: Engine, dual: _Dual, window: float) -> int:
-    """Waited steps the stronger price iterations track: the most, up to STRONG_MAX_CAP, with which
-    STRONG_ITERATIONS of them and the first touch of their cap + 1 value tensors fit in `window`, but
-    not below STRONG_MIN_CAP for time; fewer (below 2: none) only where the tensors would pass
-    WAITED_MAX_BYTES."""
+def _strong_cap(eng: Engine, dual: _Dual, window: float, plan: SimResult | None) -> int:
+    """Waited steps the stronger price iterations track: the most, up to STRONG_MAX_CAP and to 4 more
+    than any car waits in `plan` (the incumbent), with which STRONG_ITERATIONS of them and the first
+    touch of their cap + 1 value tensors fit in `window`, but not below STRONG_MIN_CAP for time; fewer
+    (below 2: none) only where the tensors would pass WAITED_MAX_BYTES."""
     tensor_bytes = max(1, sum(blk.V.nbytes for blk in eng.blocks))
-    cap = min(STRONG_MAX_CAP, int(WAITED_MAX_BYTES // tensor_bytes) - 1)
+    longest = STRONG_MAX_CAP if plan is None else int((eng.w0 + plan.W).max(initial=0)) + 4
+    cap = min(STRONG_MAX_CAP, max(STRONG_MIN_CAP, longest), int(WAITED_MAX_BYTES // tensor_bytes) - 1)
     while cap > STRONG_MIN_CAP and (STRONG_ITERATIONS * _strong_cost(eng, dual, cap, fresh=False)
                                     + _strong_cost(eng, dual, cap) > window):
         cap -= 1
@@ -352,7 +356,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     where that fits (only its own time is taken from the price iterations), else to nothing."""
     window = STRONG_SHARE * share
     waited_cost = _waited_cost(eng, dual, 1)
-    cap = _strong_cap(eng, dual, window)
+    cap = _strong_cap(eng, dual, window, best.sim)
     strong_cost = _strong_cost(eng, dual, cap)
     mode = "strong" if cap >= 2 and 3 * strong_cost <= window else "waited" if waited_cost <= window else ""
     if not mode and cap < 2:
@@ -386,7 +390,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         lower, prices = st.lower, st.prices
         notes.append(f"price iterations with waiting priced per path (exact to {cap} waited steps): "
                      f"{st.iterations}, bound {lower:.2f} (price iterations {dual.lower:.2f})")
-        if master is not None and st.iterations:
+        if master is not None and st.iterations and _gap(best) > target_gap:
             chosen_rows = master.best_integer(dual_end - time.perf_counter())
             if chosen_rows is not None:
                 chosen = evaluate(eng, chosen_rows, np.arange(eng.n_cars))
