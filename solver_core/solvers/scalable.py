@@ -74,6 +74,10 @@ STRONG_SHARE = 0.95
 STRONG_MIN_CAP = 4
 STRONG_MAX_CAP = 24
 STRONG_ITERATIONS = 16
+#: They run only where this many fit in their window, their tensors' allocation included (else one
+#: waited-steps DP at the best prices): Chicago-Sketch at 1000 cars / 5 s, where 4 tensors of 245 MB
+#: allow 2-3 of them, states 2.4 % with them and 2.0 % without.
+STRONG_MIN_ITERATIONS = 8
 #: Memory their value tensors may take; below two waited steps the stronger bound is one waited-steps
 #: DP at the best prices, from two tensors (Chicago-Sketch at 1000 cars: 245 MB a tensor, whose first
 #: touch costs about 0.5 s on this VM).
@@ -351,14 +355,16 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
                       share: float, target_gap: float, max_iterations: int, notes: list[str]) -> None:
     """The price iterations until `dual_end` (`share` seconds of the budget are theirs), the last
     STRONG_SHARE of them given to price iterations on the relaxation with waiting priced per path
-    where three of those fit (up to MIP_MAX_CARS cars the last INTEGER_SHARE of that window chooses
-    one of the plans they generated per car, a MIP), else to one waited-steps DP at the best prices
-    where that fits (only its own time is taken from the price iterations), else to nothing."""
+    where STRONG_MIN_ITERATIONS of those fit (up to MIP_MAX_CARS cars the last INTEGER_SHARE of that
+    window chooses one of the plans they generated per car, a MIP), else to one waited-steps DP at the
+    best prices where that fits (only its own time is taken from the price iterations), else to
+    nothing."""
     window = STRONG_SHARE * share
     waited_cost = _waited_cost(eng, dual, 1)
     cap = _strong_cap(eng, dual, window, best.sim)
     strong_cost = _strong_cost(eng, dual, cap)
-    mode = "strong" if cap >= 2 and 3 * strong_cost <= window else "waited" if waited_cost <= window else ""
+    fits = STRONG_MIN_ITERATIONS * _strong_cost(eng, dual, cap, fresh=False) + strong_cost <= window
+    mode = "strong" if cap >= 2 and fits else "waited" if waited_cost <= window else ""
     if not mode and cap < 2:
         notes.append(f"no price iterations with waiting priced per path: their value tensors would take "
                      f"{3 * sum(blk.V.nbytes for blk in eng.blocks) / 1e9:.1f} GB")
@@ -373,6 +379,10 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         return
     center = (dual.prices[0].copy(), dual.prices[1].copy())
     if mode == "strong":
+        # from the prices of the best bound so far: on a warm start the previous tick's, where its
+        # waited-steps bound may be above anything the price iterations here have reached since
+        assert best.prices is not None
+        center = (best.prices[0].copy(), best.prices[1].copy())
         master = master_of(eng, [plan_rows(best.sim), plan_rows(selfish)]) if eng.n_cars <= MIP_MAX_CARS else None
         integer_s = INTEGER_SHARE * (dual_end - time.perf_counter()) if master is not None else 0.0
         collect = None if master is None else (lambda rows: master.add(columns_of(eng, rows, np.arange(eng.n_cars))))
