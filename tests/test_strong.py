@@ -106,3 +106,28 @@ def test_solver_states_the_stronger_bound(data_dir) -> None:  # type: ignore[no-
     assert not check_schedule(p, s)
     assert s.bound == pytest.approx(max(strong, weak), abs=0.01)
     assert strong > weak + 2.0  # on this congested case (measured: 808.7 against 802.4)
+
+
+def test_cap_follows_the_longest_wait_the_window_and_the_memory(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    eng, rows = _engine(_congested())
+    plan = evaluate(eng, rows, np.arange(eng.n_cars))
+    longest = int((eng.w0 + plan.W).max())
+    assert longest + 4 < scalable.STRONG_MAX_CAP
+    dual = scalable._Dual(per_iter=1e-3, per_backward=1e-3)
+    eng.fresh_s_per_byte = 0.0
+    # time and memory to spare: 4 waited steps above the incumbent's longest wait
+    assert scalable._strong_cap(eng, dual, 100.0, plan) == longest + 4
+    # no incumbent: up to the largest cap
+    assert scalable._strong_cap(eng, dual, 100.0, None) == scalable.STRONG_MAX_CAP
+    # a short window: the most with which STRONG_ITERATIONS iterations fit, not below STRONG_MIN_CAP
+    window = 0.3
+    cap = scalable._strong_cap(eng, dual, window, None)
+    assert scalable.STRONG_MIN_CAP < cap < scalable.STRONG_MAX_CAP
+    fits = lambda c: (scalable.STRONG_ITERATIONS * scalable._strong_cost(eng, dual, c, fresh=False)  # noqa: E731
+                      + scalable._strong_cost(eng, dual, c) <= window)
+    assert fits(cap) and not fits(cap + 1)
+    assert scalable._strong_cap(eng, dual, 1e-6, None) == scalable.STRONG_MIN_CAP
+    # memory for 3 tensors only: 2 waited steps whatever the time
+    tensor = sum(blk.V.nbytes for blk in eng.blocks)
+    monkeypatch.setattr(scalable, "WAITED_MAX_BYTES", 3.5 * tensor)
+    assert scalable._strong_cap(eng, dual, 100.0, plan) == 2
