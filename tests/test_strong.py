@@ -12,10 +12,10 @@ import pytest
 from solver_core.check import check_schedule
 from solver_core.discretise import Discretisation
 from solver_core.lagrange.colgen import refine_bound, waited_bound
-from solver_core.lagrange.core import VALUE_RTOL, Engine
+from solver_core.lagrange.core import K_CHARGE, K_WAIT, VALUE_RTOL, Engine
 from solver_core.lagrange.improve import evaluate, plan_rows
 from solver_core.lagrange.strong import best_responses, strong_prices
-from solver_core.problem import Problem
+from solver_core.problem import Car, CarState, Position, Problem
 from solver_core.scenarios import sioux_falls
 from solver_core.solvers import scalable
 from solver_core.solvers.common import split_cars
@@ -55,8 +55,49 @@ def test_slices_written_over_give_the_values_of_fresh_ones(data_dir) -> None:  #
     assert all(a is b for a, b in zip(reused[1][0], old[1][0], strict=True))  # written over, not allocated
     assert np.array_equal(fresh[0], reused[0])
     assert not np.array_equal(fresh[0], old[0][0])  # the prices did change the values
-    for got, want in zip(best_responses(eng, reused[1]), best_responses(eng, fresh[1]), strict=True):
+    stacks = [np.stack(slices) for slices in reused[1]]
+    for got, want in zip(best_responses(eng, stacks), best_responses(eng, [np.stack(x) for x in fresh[1]]),
+                         strict=True):
         assert np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("case", ["congested", "edges_and_waits"])
+def test_compiled_walks_match_the_python_reference(data_dir, case) -> None:  # type: ignore[no-untyped-def]
+    """The kernel's walks along the slices give the same decision rows as `walk_waited`, car by car:
+    at prices that make cars wait and charge, for cars that have waited (their first slice is not 0),
+    cars part-way along an edge, and one whose first edge outlasts the horizon (no rows)."""
+    if case == "congested":
+        eng, rows = _engine(_congested())
+    else:
+        net = line_network((1, 0, 1, 0), length_km=60.0)
+        cars = [at_node(f"c{i}", "n0", "n3", 12.0, waited_steps=2 * i) for i in range(4)]
+        cars += [Car("e1", "n3", CarState(Position.ON_EDGE, 30.0, edge=("n0", "n1"), progress_km=20.0)),
+                 Car("e2", "n2", CarState(Position.ON_EDGE, 20.0, edge=("n1", "n2"), progress_km=5.0), waited_steps=4)]
+        eng, rows = _engine(problem(net, cars, horizon=30))
+        far = problem(line_network((0, 0), length_km=300.0),
+                      [Car("far", "n1", CarState(Position.ON_EDGE, 75.0, edge=("n0", "n1"), progress_km=10.0))],
+                      horizon=12)
+        far_eng, _ = _engine(far)
+        stacks = [np.stack(x) for x in far_eng.waited_values(3)[1]]
+        got = best_responses(far_eng, stacks)
+        assert got[2].shape[0] == 0
+        assert all(np.array_equal(a, b) for a, b in zip(got, best_responses(far_eng, stacks, reference=True),
+                                                         strict=True))
+    plan = evaluate(eng, rows, np.arange(eng.n_cars))
+    scalable._init_prices_from(eng, plan)
+    rng = np.random.default_rng(3)
+    waits = 0
+    for trial in range(4):
+        eng.lam = eng.lam + rng.normal(0.0, 3.0, eng.lam.shape) * (trial > 0)
+        waited = eng.waited_values(5)
+        assert waited is not None
+        stacks = [np.stack(x) for x in waited[1]]
+        got, want = best_responses(eng, stacks), best_responses(eng, stacks, reference=True)
+        for a, b in zip(got, want, strict=True):
+            assert np.array_equal(a, b)
+        waits += int((got[2][:, 2] == K_WAIT).sum())
+        assert (got[2][:, 2] == K_CHARGE).any()
+    assert waits > 0  # some walks wait, so slices beyond the first are read
 
 
 @pytest.mark.parametrize("make", [_tight, lambda: sioux_falls(5, seed=3, horizon=24)])

@@ -1,5 +1,5 @@
-"""Compiled inner loops of the engine (numba): the backward pass over the time layers, and the forward
-walk of a one-vehicle-type engine.
+"""Compiled inner loops of the engine (numba): the backward pass over the time layers, the forward
+walk of a one-vehicle-type engine, and the walk along the waited-steps DP's slices.
 
 `backward_layers` computes exactly what `Engine._backward_block_numpy` computes (the same float
 operations in the same precision, so the tensors agree bit for bit; `tests/test_kernels.py`), without
@@ -227,6 +227,69 @@ def forward_walk(V: np.ndarray, P: int, group: np.ndarray, node: np.ndarray, lev
     return nr
 
 
+@njit(cache=True, nogil=True)
+def waited_walk(slices: np.ndarray, P: int, cars: np.ndarray, group: np.ndarray, start_node: np.ndarray,
+                start_level: np.ndarray, start_step: np.ndarray, w0: np.ndarray, dest: np.ndarray, arr: np.ndarray,
+                skip: np.ndarray, w_wait: float, out_pad: np.ndarray, cons: np.ndarray, lmin: int, tau: np.ndarray,
+                head: np.ndarray, dc: np.ndarray, ch_row: np.ndarray, gain: np.ndarray, cc: np.ndarray,
+                lam_ch: np.ndarray, H: int, rows: np.ndarray) -> int:  # pragma: no cover - compiled
+    """`waited.walk_waited` without a capacity (`used` None) for the `cars` of one block, into `rows`;
+    returns the rows written. `slices[s]` is the block's value tensor for s waited steps; each car's
+    cheapest move is chosen as `waited.best_move` does (wait first, then the out-edges in order, then
+    charges of 1, 2, ... levels; a later move only if strictly cheaper; the same float operations)."""
+    cap = slices.shape[0] - 1
+    r = 0
+    for i in range(cars.size):
+        if skip[i]:
+            continue  # the whole horizon on its first edge: nothing to decide
+        c = cars[i]
+        g = group[c]
+        node, level, k, waited = start_node[c], start_level[c], start_step[c], w0[c]
+        while True:
+            if node == dest[c] and level >= arr[c]:
+                r = _record(rows, r, c, k, 3, 0, node, level)  # arrive
+                break
+            if k >= H:
+                r = _record(rows, r, c, k, 4, 0, node, level)  # end of the horizon
+                break
+            s = min(waited, cap)
+            best_v = w_wait * (2 * waited + 1) + np.float64(slices[min(s + 1, cap), k + 1, node, P + level, g])
+            kind, arg = 2, 0  # wait
+            for j in range(out_pad.shape[1]):
+                e = out_pad[node, j]
+                if e < 0:
+                    break
+                lv = level - cons[e]
+                if lv < lmin:
+                    continue
+                t = min(k + tau[e], H)
+                v = dc[e, k] + np.float64(slices[s, t, head[e], P + lv, g])
+                if v < best_v:
+                    best_v, kind, arg = v, 0, e  # drive
+            rr = ch_row[node]
+            if rr >= 0:
+                for d in range(1, gain[node, level] + 1):
+                    v = (cc[rr, k, d] + lam_ch[rr, k]) + np.float64(slices[s, k + 1, node, P + level + d, g])
+                    if v < best_v:
+                        best_v, kind, arg = v, 1, d  # charge
+            if not np.isfinite(best_v):
+                raise RuntimeError("a car has no finite move (model inconsistency)")
+            r = _record(rows, r, c, k, kind, arg, node, level)
+            if kind == 2:
+                waited += 1
+                k += 1
+            elif kind == 1:
+                level += arg
+                k += 1
+            else:
+                level -= cons[arg]
+                k += tau[arg]
+                node = head[arg]
+                if k > H:  # still on the edge at the horizon: its terminal cost is priced by `evaluate`
+                    break
+    return r
+
+
 def warm_up() -> None:
     """Compile (or load from numba's disk cache) the kernels for both value dtypes on a one-node
     problem, so that a long-running process (the service's solver worker, an image build) does not
@@ -244,3 +307,6 @@ def warm_up() -> None:
                      np.zeros((0, 1)), np.full(1, -1, i64), np.zeros((1, 1), i64), np.zeros((0, 1, 1)),
                      np.zeros((0, 1)), True, one, np.zeros((1, 1), i64), np.full(1, -1, i64), np.zeros((1, 1, 1)), 1,
                      np.zeros(1), np.zeros((0, 2)), np.zeros((0, 1), i64), np.empty((3, 6), i64))
+        waited_walk(V[None], 1, one, one, one, np.ones(1, i64), one, one, one, one, np.zeros(1, np.bool_), 0.1,
+                    np.full((1, 1), -1, i64), none, 0, none, none, np.zeros((0, 1)), np.full(1, -1, i64),
+                    np.zeros((1, 3), i64), np.zeros((0, 1, 1)), np.zeros((0, 1)), 1, np.empty((3, 6), i64))

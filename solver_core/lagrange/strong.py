@@ -21,6 +21,7 @@ import numpy as np
 
 from solver_core.lagrange.core import INF, Engine
 from solver_core.lagrange.improve import evaluate
+from solver_core.lagrange.kernels import waited_walk
 from solver_core.lagrange.waited import walk_waited
 
 #: The first step's fraction of each block's Polyak step: the target is a plan's cost, well above the
@@ -38,12 +39,27 @@ class StrongResult:
     iterations: int
 
 
-def best_responses(eng: Engine, slices: list[list[np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Edge counts v (E, H), station counts U (stations, H) and decision rows of every car's cheapest
-    plan along the waited-steps value tensors `slices` (capacity ignored: the relaxation's own best
-    responses)."""
+def best_responses(eng: Engine, stacks: list[np.ndarray], *, reference: bool = False
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Edge counts v (E, H), station counts U (stations, H) and decision rows (by car) of every car's
+    cheapest plan along the waited-steps value tensors of each block, `stacks[b][s]` for s waited
+    steps (capacity ignored: the relaxation's own best responses). The walks are a compiled kernel;
+    `reference`: by `waited.walk_waited`, car by car in Python, the kernel's cross-check."""
     dc, lam_ch = eng.drive_costs(eng.mu), eng.charge_prices()
-    rows = np.concatenate([walk_waited(eng, c, slices[eng.block_of[c]], None, dc, lam_ch) for c in range(eng.n_cars)])
+    if reference:
+        parts = [walk_waited(eng, c, list(stacks[eng.block_of[c]]), None, dc, lam_ch) for c in range(eng.n_cars)]
+    else:
+        parts = []
+        skip_all = (eng.entry_edge >= 0) & (eng.entry_steps > eng.H)
+        for b, blk in enumerate(eng.blocks):
+            cars = eng._cars_of_block[b]
+            buf = np.empty((cars.size * (eng.H + 2), 6), dtype=np.int64)
+            n = waited_walk(stacks[b], blk.P, cars, eng.group_of, eng.start_node, eng.start_level, eng.start_step,
+                            eng.w0, eng.dest, eng.arr, skip_all[cars], float(eng.w_wait), eng.out_pad, blk.cons,
+                            blk.lmin, eng.tau, eng.head, dc, eng.ch_row, blk.gain, blk.cc, lam_ch, eng.H, buf)
+            parts.append(buf[:n])
+    rows = np.concatenate(parts) if parts else np.zeros((0, 6), dtype=np.int64)
+    rows = rows[np.argsort(rows[:, 0], kind="stable")]
     sim = evaluate(eng, rows, np.arange(eng.n_cars))
     return sim.v, sim.U, rows
 
@@ -68,13 +84,14 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
         return best
     # the slices are allocated once, outside the iterations' timing: the first touch of fresh memory
     # can cost more than the passes over it (1 s for 0.5 GB on this VM, 0.1 s for the same reused)
-    slices = [[np.full(blk.V.shape, INF, dtype=eng.dtype) for _ in range(cap + 1)] for blk in eng.blocks]
+    stacks = [np.full((cap + 1, *blk.V.shape), INF, dtype=eng.dtype) for blk in eng.blocks]
+    slices = [list(stack) for stack in stacks]  # views: the DP writes each slice into its stack
     per_iter = 0.0
     while best.iterations < max_iterations and (started := time.perf_counter()) + per_iter <= deadline:
         waited = eng.waited_values(cap, deadline=deadline, into=slices)
         if waited is None:
             break  # the DP would end past the deadline
-        values, slices = waited
+        values = waited[0]
         minima, v_star, u_star = eng.coupling_minima()
         lower = eng.lower_bound(values, minima)
         best.iterations += 1
@@ -86,7 +103,7 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
             stall += 1
             if stall >= STALL:
                 theta, stall = 0.5 * theta, 0
-        v, u, rows = best_responses(eng, slices)
+        v, u, rows = best_responses(eng, stacks)
         if on_plans is not None:
             on_plans(rows)
         g_mu = v - v_star if eng.w_cong > 0 else np.zeros_like(eng.mu)

@@ -328,8 +328,8 @@ def _strong_cap(eng: Engine, dual: _Dual, window: float, plan: SimResult | None)
 
 def _strong_cost(eng: Engine, dual: _Dual, cap: int, *, fresh: bool = True) -> float:
     """Expected seconds of one stronger price iteration: the waited-steps DP (with the allocation of its
-    cap + 1 tensors when `fresh`) and the walks of every car (about two price iterations' walks)."""
-    return _waited_cost(eng, dual, cap + 1 if fresh else 0, cap) + 2 * dual.per_iter
+    cap + 1 tensors when `fresh`) and the walks of every car (compiled, as a price iteration's)."""
+    return _waited_cost(eng, dual, cap + 1 if fresh else 0, cap) + max(0.0, dual.per_iter - dual.per_backward)
 
 
 def _warm_waited_bound(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_gap: float,
