@@ -8,7 +8,8 @@ sub-problem is the waited-steps DP (`Engine.waited_values`: waiting exact up to 
 each further one at the cap's increment), so the same Polyak subgradient steps on the congestion
 and station prices (mu, lam) climb towards that stronger bound. Column generation reaches the same
 bound in fewer iterations but its master LP takes seconds at 500 cars and more; one iteration here
-is one waited-steps DP and one walk of every car (0.2-0.3 s at 1000 Irish cars, cap 8).
+is one waited-steps DP and one compiled walk of every car (0.15 s at 1000 Irish cars at 8 waited
+steps, 4 ms of it the walks).
 """
 
 from __future__ import annotations

@@ -8,7 +8,9 @@
    time-node-energy graph; cars sharing (vehicle, destination, arrival level) share one float32
    value tensor, computed by a backward DP over the time layers (a compiled kernel).
 2. Dual value = sum of best responses + copy sub-problem minima (less a float32 rounding margin): a
-   valid lower bound at any prices. Prices move by Polyak subgradient steps towards the best plan.
+   valid lower bound at any prices. Prices move by Polyak subgradient steps towards the best plan:
+   first with one waiting price per destination group, then, for most of the budget, on the stronger
+   relaxation where each car's waiting is priced per path (`solver_core.lagrange.strong`).
 3. Primal: capacity-aware forward simulations under the prices now and then, then a local search
    (`solver_core.lagrange.improve`) that re-plans small batches of cars against the others' real
    marginal costs and keeps only improvements; once it converges, ruin and recreate
@@ -85,8 +87,8 @@ WAITED_MAX_BYTES = 1e9
 #: Waited steps of that single DP, and of the warm start's bound at the previous prices.
 WAITED_BOUND_CAP = 4
 #: Up to this many cars the last INTEGER_SHARE of the stronger iterations' window chooses one of the
-#: plans they generated per car (a MIP over them, the start plans and the search's best; beyond a few
-#: hundred cars HiGHS finds no usable choice in seconds).
+#: plans they generated per car (a MIP over them, the incumbent and the selfish plan as they start;
+#: beyond a few hundred cars HiGHS finds no usable choice in seconds).
 MIP_MAX_CARS = 300
 INTEGER_SHARE = 0.3
 #: First Polyak step factor (halved after 3 iterations without a better bound).
