@@ -8,34 +8,19 @@ import time
 import numpy as np
 import pytest
 
-from solver_core.discretise import Discretisation
 from solver_core.lagrange.colgen import Master, columns_of, refine_bound, waited_bound
 from solver_core.lagrange.core import VALUE_RTOL, Engine
-from solver_core.lagrange.improve import evaluate, plan_rows
-from solver_core.problem import Car, CarState, Position, Problem
-from solver_core.scenarios import sioux_falls
-from solver_core.solvers.common import split_cars
+from solver_core.lagrange.improve import evaluate
+from solver_core.problem import Car, CarState, Position
 from solver_core.solvers.registry import solve
-from solver_core.solvers.selfish import selfish_plan
 from tests.builders import at_node, line_network, problem
-
-
-def _engine(p: Problem) -> tuple[Engine, np.ndarray]:
-    disc = Discretisation(p)
-    setups, _ = split_cars(disc)
-    eng = Engine(disc, setups)
-    return eng, plan_rows(selfish_plan(disc, setups)[1])
+from tests.relaxation_cases import SMALL_EXACT, congested_sioux_falls, exact_optimum, selfish_engine, tight_line
 
 
 def _price_bound(eng: Engine) -> float:
     """The price iterations' bound (waiting by a shared price per group) at the engine's prices."""
     eng.backward()
     return eng.lower_bound(eng.car_values(), eng.sub_values()[0])
-
-
-def _tight() -> Problem:
-    return problem(line_network((1, 0, 0), length_km=60.0), [at_node(f"c{i}", "n0", "n2", 12.0) for i in range(3)],
-                   horizon=30)
 
 
 def test_columns_match_each_cars_own_evaluation() -> None:
@@ -45,7 +30,7 @@ def test_columns_match_each_cars_own_evaluation() -> None:
     cars = [at_node(f"c{i}", "n0", "n3", 12.0, waited_steps=i) for i in range(3)]
     cars += [Car("e1", "n3", CarState(Position.ON_EDGE, 30.0, edge=("n0", "n1"), progress_km=20.0)),
              Car("e2", "n2", CarState(Position.ON_EDGE, 20.0, edge=("n1", "n2"), progress_km=5.0), waited_steps=4)]
-    eng, rows = _engine(problem(net, cars, horizon=30))
+    eng, rows = selfish_engine(problem(net, cars, horizon=30))
     assert eng.n_cars == 5 and (eng.entry_edge >= 0).sum() == 2
     cols = columns_of(eng, rows, np.arange(eng.n_cars))
     assert [c.car for c in cols] == list(range(eng.n_cars))
@@ -72,7 +57,7 @@ def test_a_car_on_an_edge_past_the_horizon_has_a_column_without_decisions() -> N
     # 300 km at 100 km/h: the car is still on its first edge at the end of a one-hour horizon
     net = line_network((0, 0), length_km=300.0)
     cars = [Car("far", "n1", CarState(Position.ON_EDGE, 75.0, edge=("n0", "n1"), progress_km=10.0))]
-    eng, rows = _engine(problem(net, cars, horizon=12))
+    eng, rows = selfish_engine(problem(net, cars, horizon=12))
     assert eng.n_cars == 1 and rows.shape[0] == 0
     (col,) = columns_of(eng, rows, np.arange(1))
     assert col.rows.shape[0] == 0 and col.station_cells.size == 0
@@ -87,7 +72,7 @@ def test_a_car_on_an_edge_past_the_horizon_has_a_column_without_decisions() -> N
 
 def test_master_prices_each_plan_at_its_true_cost() -> None:
     # the master holding only the selfish plan: its LP value is that plan's aggregate cost
-    eng, rows = _engine(_tight())
+    eng, rows = selfish_engine(tight_line())
     m = Master(eng)
     assert m.add(columns_of(eng, rows, np.arange(eng.n_cars))) == eng.n_cars
     assert m.add(columns_of(eng, rows, np.arange(eng.n_cars))) == 0  # the same plans again are not new columns
@@ -96,12 +81,11 @@ def test_master_prices_each_plan_at_its_true_cost() -> None:
     assert sol[0] == pytest.approx(evaluate(eng, rows, np.arange(eng.n_cars)).cost, rel=1e-9)
 
 
-@pytest.mark.parametrize("make", [_tight, lambda: sioux_falls(5, seed=3, horizon=24)])
+@pytest.mark.parametrize("make", SMALL_EXACT)
 def test_converged_bound_is_the_master_lp_and_below_the_optimum(data_dir, make) -> None:  # type: ignore[no-untyped-def]
     p = make()
-    ex = solve(p, "exact", time_limit=120)
-    assert ex.status.termination.value == "optimal" and ex.objective is not None
-    eng, rows = _engine(p)
+    optimum = exact_optimum(p)
+    eng, rows = selfish_engine(p)
     start = evaluate(eng, rows, np.arange(eng.n_cars))
     center = (eng.mu.copy(), eng.lam.copy())
     price_bound = _price_bound(eng)
@@ -111,20 +95,19 @@ def test_converged_bound_is_the_master_lp_and_below_the_optimum(data_dir, make) 
     cg = refine_bound(eng, [rows], center, time.perf_counter() + 60, cap=eng.H)
     assert cg.converged
     assert cg.lower >= at_center - 1e-9
-    assert cg.lower <= ex.objective + 1e-6 * abs(ex.objective)
+    assert cg.lower <= optimum + 1e-6 * abs(optimum)
     assert cg.lp_value <= start.cost + 1e-6  # the master holds the start plan
     # LP duality: no cheaper plan left, so the bound at the master's duals is its value (or above it:
     # the bound's station counts are integers, the master's are not)
     assert cg.lower >= cg.lp_value - 5 * VALUE_RTOL * abs(cg.lp_value)
-    assert cg.lp_value <= ex.objective + 1e-6 * abs(ex.objective)  # a relaxation of the exact model
+    assert cg.lp_value <= optimum + 1e-6 * abs(optimum)  # a relaxation of the exact model
 
 
 def test_solver_chooses_among_the_plans_its_stronger_price_iterations_generated(data_dir) -> None:  # type: ignore[no-untyped-def]
     from solver_core.check import check_schedule
     from solver_core.solvers.scalable import solve_scalable
 
-    p = sioux_falls(60, seed=1, chargers=1, station_fraction=0.1, departure_window_min=15, energy_min=0.15,
-                    energy_max=0.35)
+    p = congested_sioux_falls()
     s = solve_scalable(p, time_limit=6, target_gap=1e-4)
     note = next(n for n in s.notes if n.startswith("best choice of their"))
     chosen = float(note.split(" plans: ")[1].split(" ")[0])
@@ -138,18 +121,17 @@ def test_solver_chooses_among_the_plans_its_stronger_price_iterations_generated(
 def test_exact_solves_in_a_forked_child_after_highs_ran_in_this_process() -> None:
     """A fork copies HiGHS's thread-pool state but not its threads: without a fresh pool in the child,
     the exact solver's child fails every solve once this process has run HiGHS (a master LP)."""
-    eng, rows = _engine(_tight())
+    eng, rows = selfish_engine(tight_line())
     m = Master(eng)
     m.add(columns_of(eng, rows, np.arange(eng.n_cars)))
     assert m.solve(30.0) is not None  # HiGHS has run here
-    ex = solve(_tight(), "exact", time_limit=60)
+    ex = solve(tight_line(), "exact", time_limit=60)
     assert ex.status.termination.value == "optimal"
 
 
 def test_best_choice_of_generated_plans_is_within_capacity_and_between_bound_and_start(data_dir) -> None:  # type: ignore[no-untyped-def]
-    p = sioux_falls(60, seed=1, chargers=1, station_fraction=0.1, departure_window_min=15, energy_min=0.15,
-                    energy_max=0.35)
-    eng, rows = _engine(p)
+    p = congested_sioux_falls()
+    eng, rows = selfish_engine(p)
     start = evaluate(eng, rows, np.arange(eng.n_cars))
     eng.backward()
     cg = refine_bound(eng, [rows], (eng.mu.copy(), eng.lam.copy()), time.perf_counter() + 20, cap=8,

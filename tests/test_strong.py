@@ -10,40 +10,20 @@ import numpy as np
 import pytest
 
 from solver_core.check import check_schedule
-from solver_core.discretise import Discretisation
 from solver_core.lagrange.colgen import refine_bound, waited_bound
-from solver_core.lagrange.core import K_CHARGE, K_WAIT, VALUE_RTOL, Engine
-from solver_core.lagrange.improve import evaluate, plan_rows
+from solver_core.lagrange.core import K_CHARGE, K_WAIT, VALUE_RTOL
+from solver_core.lagrange.improve import evaluate
 from solver_core.lagrange.strong import best_responses, strong_prices
-from solver_core.problem import Car, CarState, Position, Problem
-from solver_core.scenarios import sioux_falls
+from solver_core.problem import Car, CarState, Position
 from solver_core.solvers import scalable
-from solver_core.solvers.common import split_cars
-from solver_core.solvers.registry import solve
-from solver_core.solvers.selfish import selfish_plan
 from tests.builders import at_node, line_network, problem
-
-
-def _engine(p: Problem) -> tuple[Engine, np.ndarray]:
-    disc = Discretisation(p)
-    setups, _ = split_cars(disc)
-    return Engine(disc, setups), plan_rows(selfish_plan(disc, setups)[1])
-
-
-def _tight() -> Problem:
-    return problem(line_network((1, 0, 0), length_km=60.0), [at_node(f"c{i}", "n0", "n2", 12.0) for i in range(3)],
-                   horizon=30)
-
-
-def _congested() -> Problem:
-    return sioux_falls(60, seed=1, chargers=1, station_fraction=0.1, departure_window_min=15, energy_min=0.15,
-                       energy_max=0.35)
+from tests.relaxation_cases import SMALL_EXACT, congested_sioux_falls, exact_optimum, selfish_engine
 
 
 def test_slices_written_over_give_the_values_of_fresh_ones(data_dir) -> None:  # type: ignore[no-untyped-def]
     """`waited_values(into=...)` over slices that hold another price's values: the same car values and
     the same best responses as fresh slices (the states a pass skips are never read)."""
-    eng, _ = _engine(_congested())
+    eng, _ = selfish_engine(congested_sioux_falls())
     eng.lam = np.where(np.arange(eng.H)[None, :] % 3 == 0, 40.0, -5.0) * np.ones((eng.st_all.size, 1))
     old = eng.waited_values(6)
     assert old is not None
@@ -67,17 +47,17 @@ def test_compiled_walks_match_the_python_reference(data_dir, case) -> None:  # t
     at prices that make cars wait and charge, for cars that have waited (their first slice is not 0),
     cars part-way along an edge, and one whose first edge outlasts the horizon (no rows)."""
     if case == "congested":
-        eng, rows = _engine(_congested())
+        eng, rows = selfish_engine(congested_sioux_falls())
     else:
         net = line_network((1, 0, 1, 0), length_km=60.0)
         cars = [at_node(f"c{i}", "n0", "n3", 12.0, waited_steps=2 * i) for i in range(4)]
         cars += [Car("e1", "n3", CarState(Position.ON_EDGE, 30.0, edge=("n0", "n1"), progress_km=20.0)),
                  Car("e2", "n2", CarState(Position.ON_EDGE, 20.0, edge=("n1", "n2"), progress_km=5.0), waited_steps=4)]
-        eng, rows = _engine(problem(net, cars, horizon=30))
+        eng, rows = selfish_engine(problem(net, cars, horizon=30))
         far = problem(line_network((0, 0), length_km=300.0),
                       [Car("far", "n1", CarState(Position.ON_EDGE, 75.0, edge=("n0", "n1"), progress_km=10.0))],
                       horizon=12)
-        far_eng, _ = _engine(far)
+        far_eng, _ = selfish_engine(far)
         stacks = [np.stack(x) for x in far_eng.waited_values(3)[1]]
         got = best_responses(far_eng, stacks)
         assert got[2].shape[0] == 0
@@ -100,19 +80,18 @@ def test_compiled_walks_match_the_python_reference(data_dir, case) -> None:  # t
     assert waits > 0  # some walks wait, so slices beyond the first are read
 
 
-@pytest.mark.parametrize("make", [_tight, lambda: sioux_falls(5, seed=3, horizon=24)])
+@pytest.mark.parametrize("make", SMALL_EXACT)
 def test_bound_is_below_the_optimum_and_the_converged_column_generation(data_dir, make) -> None:  # type: ignore[no-untyped-def]
     p = make()
-    ex = solve(p, "exact", time_limit=120)
-    assert ex.status.termination.value == "optimal" and ex.objective is not None
-    eng, rows = _engine(p)
+    optimum = exact_optimum(p)
+    eng, rows = selfish_engine(p)
     plan = evaluate(eng, rows, np.arange(eng.n_cars))
     center = (eng.mu.copy(), eng.lam.copy())
     at_center = waited_bound(eng, eng.H)[0]
     st = strong_prices(eng, center, time.perf_counter() + 30, lambda: plan.cost, cap=eng.H, max_iterations=60)
     assert st.iterations == 60 and st.prices is not None
     assert st.lower >= at_center  # its first iteration is at the centre
-    assert st.lower <= ex.objective + 1e-6 * abs(ex.objective)
+    assert st.lower <= optimum + 1e-6 * abs(optimum)
     # the engine is left at the best prices: the bound there is the one returned
     assert waited_bound(eng, eng.H)[0] == pytest.approx(st.lower, rel=1e-9)
     # the same relaxation's best bound (waiting exact: cap = H) by the other method
@@ -124,8 +103,8 @@ def test_bound_is_below_the_optimum_and_the_converged_column_generation(data_dir
 def test_iterations_lift_the_bound_above_the_price_iterations(data_dir) -> None:  # type: ignore[no-untyped-def]
     """On a congested case, 30 iterations lift the bound well above its value at their start (measured:
     805.9 against 793.3; the price iterations' bound at that start is 785.2)."""
-    p = _congested()
-    eng, rows = _engine(p)
+    p = congested_sioux_falls()
+    eng, rows = selfish_engine(p)
     plan = evaluate(eng, rows, np.arange(eng.n_cars))
     scalable._init_prices_from(eng, plan)
     center = (eng.mu.copy(), eng.lam.copy())
@@ -136,7 +115,7 @@ def test_iterations_lift_the_bound_above_the_price_iterations(data_dir) -> None:
 
 
 def test_solver_states_the_stronger_bound(data_dir) -> None:  # type: ignore[no-untyped-def]
-    p = _congested()
+    p = congested_sioux_falls()
     s = scalable.solve_scalable(p, time_limit=6, target_gap=1e-4)
     note = next(n for n in s.notes if n.startswith("price iterations with waiting priced per path"))
     strong = float(note.split(" bound ")[1].split(" ")[0])
@@ -150,7 +129,7 @@ def test_solver_states_the_stronger_bound(data_dir) -> None:  # type: ignore[no-
 
 
 def test_cap_follows_the_longest_wait_the_window_and_the_memory(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    eng, rows = _engine(_congested())
+    eng, rows = selfish_engine(congested_sioux_falls())
     plan = evaluate(eng, rows, np.arange(eng.n_cars))
     longest = int((eng.w0 + plan.W).max())
     assert longest + 4 < scalable.STRONG_MAX_CAP
