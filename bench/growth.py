@@ -3,7 +3,8 @@
 At 500 cars and more the 5 s / 15 s budgets are always used up, so end-to-end wall time says nothing
 about growth. This script times each part of the solver for a fixed amount of work instead, median
 of `--repeats`: setup (discretisation, reachability, engine), the selfish start, one price iteration
-(backward pass, dual value, best-response simulation), one capacity-safe primal simulation, one sweep
+(backward pass, dual value, best-response simulation), one stronger price iteration (the waited-steps
+DP at 8 waited steps and every car's walk along it), one capacity-safe primal simulation, one sweep
 of the local search over every group, and assembling the schedule. It prints a table with the time
 per car of each part, and the ratio of that to the smallest load's (1.0 = linear).
 
@@ -27,16 +28,19 @@ sys.path.insert(0, str(ROOT))
 
 from solver_core.discretise import Discretisation  # noqa: E402
 from solver_core.lagrange.assemble import car_paths  # noqa: E402
-from solver_core.lagrange.core import Engine  # noqa: E402
+from solver_core.lagrange.core import INF, Engine  # noqa: E402
 from solver_core.lagrange.improve import evaluate, improve, plan_rows  # noqa: E402
 from solver_core.lagrange.kernels import warm_up  # noqa: E402
+from solver_core.lagrange.strong import best_responses  # noqa: E402
 from solver_core.plan import assemble_schedule  # noqa: E402
 from solver_core.scenarios import SCENARIOS  # noqa: E402
 from solver_core.schedule import Status, TerminationCondition  # noqa: E402
 from solver_core.solvers.common import split_cars  # noqa: E402
 from solver_core.solvers.selfish import selfish_plan  # noqa: E402
 
-PARTS = ("setup", "selfish", "price iteration", "primal simulation", "search sweep", "assembly")
+PARTS = ("setup", "selfish", "price iteration", "stronger iteration", "primal simulation", "search sweep", "assembly")
+#: waited steps of the timed stronger price iteration
+STRONG_CAP = 8
 
 
 def _timed(fn: Callable[[], Any]) -> tuple[float, Any]:
@@ -66,6 +70,16 @@ def measure(network: str, n_cars: int, seed: int) -> dict[str, float]:
         eng.simulate(capacity=False)
 
     out["price iteration"], _ = _timed(price_iteration)
+    # its slice tensors allocated beforehand, as `strong_prices` does once per solve
+    stacks = [np.full((STRONG_CAP + 1, *blk.V.shape), INF, dtype=eng.dtype) for blk in eng.blocks]
+
+    def stronger_iteration() -> None:
+        eng.waited_values(STRONG_CAP, into=[list(stack) for stack in stacks])
+        eng.coupling_minima()
+        best_responses(eng, stacks)
+
+    out["stronger iteration"], _ = _timed(stronger_iteration)
+    eng.backward()  # the engine's own tensors again for the parts below
     out["primal simulation"], _ = _timed(lambda: eng.simulate(capacity=True, record=True))
     out["search sweep"], (searched, _) = _timed(lambda: improve(eng, plan, time.perf_counter() + 1e9, max_sweeps=1,
                                                                  batch=8))
