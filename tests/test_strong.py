@@ -151,3 +151,14 @@ def test_cap_follows_the_longest_wait_the_window_and_the_memory(data_dir, monkey
     tensor = sum(blk.V.nbytes for blk in eng.blocks)
     monkeypatch.setattr(scalable, "WAITED_MAX_BYTES", 3.5 * tensor)
     assert scalable._strong_cap(eng, dual, 100.0, plan) == 2
+
+
+def test_solver_says_why_it_did_not_run_them(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    monkeypatch.setattr(scalable, "STRONG_MIN_ITERATIONS", 10**6)
+    p = congested_sioux_falls()
+    s = scalable.solve_scalable(p, time_limit=2, target_gap=1e-4)
+    assert not any(n.startswith("price iterations with waiting priced per path") for n in s.notes)
+    assert any(n.startswith("no price iterations with waiting priced per path") and "would not fit" in n
+               for n in s.notes)
+    assert s.bound is not None and s.objective is not None and s.bound <= s.objective
+    assert not check_schedule(p, s)

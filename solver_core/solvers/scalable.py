@@ -367,9 +367,6 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     strong_cost = _strong_cost(eng, dual, cap)
     fits = STRONG_MIN_ITERATIONS * _strong_cost(eng, dual, cap, fresh=False) + strong_cost <= window
     mode = "strong" if cap >= 2 and fits else "waited" if waited_cost <= window else ""
-    if not mode and cap < 2:
-        notes.append(f"no price iterations with waiting priced per path: their value tensors would take "
-                     f"{3 * sum(blk.V.nbytes for blk in eng.blocks) / 1e9:.1f} GB")
     reserve = window if mode == "strong" else waited_cost if mode == "waited" else 0.0
     first_lower = dual.lower
     _dual_loop(eng, best, dual, dual_end - reserve, target_gap, max_iterations)
@@ -377,6 +374,12 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         # still at the starting prices, where no car waits and pricing waiting per path gains nothing
         _dual_loop(eng, best, dual, dual_end, target_gap, max_iterations)
         return
+    if mode != "strong" and _gap(best) > target_gap:  # say why the stronger bound was not sought
+        notes.append("no price iterations with waiting priced per path: " + (
+            f"3 value tensors would take {3 * sum(blk.V.nbytes for blk in eng.blocks) / 1e9:.1f} GB"
+            if cap < 2 else
+            f"{STRONG_MIN_ITERATIONS} of them (about {_strong_cost(eng, dual, cap, fresh=False):.2f} s each at "
+            f"{cap} waited steps, {strong_cost:.2f} s the first) would not fit the {window:.2f} s window"))
     if not mode or _gap(best) <= target_gap or best.sim is None or dual.prices is None:
         return
     center = (dual.prices[0].copy(), dual.prices[1].copy())
