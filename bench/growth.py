@@ -74,7 +74,7 @@ def measure(network: str, n_cars: int, seed: int) -> dict[str, float]:
     stacks = [np.full((STRONG_CAP + 1, *blk.V.shape), INF, dtype=eng.dtype) for blk in eng.blocks]
 
     def stronger_iteration() -> None:
-        eng.waited_values(STRONG_CAP, into=[list(stack) for stack in stacks])
+        eng.waited_values(STRONG_CAP, into=stacks)
         eng.coupling_minima()
         best_responses(eng, stacks)
 

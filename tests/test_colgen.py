@@ -1,5 +1,6 @@
-"""Column generation bound: below the exact optimum, equal to its master LP at convergence (LP
-duality), and at least the price iterations' bound at the same prices (waiting priced per plan)."""
+"""Column generation: its columns and master. Its converged bound (below the exact optimum, equal to
+its master LP, above the price iterations' bound at the same prices) is tested with the stronger
+price iterations', the other method for the same relaxation, in `tests/test_strong.py`."""
 
 from __future__ import annotations
 
@@ -8,13 +9,13 @@ import time
 import numpy as np
 import pytest
 
-from solver_core.lagrange.colgen import Master, columns_of, refine_bound, waited_bound
-from solver_core.lagrange.core import VALUE_RTOL, Engine
+from solver_core.lagrange.colgen import Master, columns_of, refine_bound
+from solver_core.lagrange.core import Engine
 from solver_core.lagrange.improve import evaluate
 from solver_core.problem import Car, CarState, Position
 from solver_core.solvers.registry import solve
 from tests.builders import at_node, line_network, problem
-from tests.relaxation_cases import SMALL_EXACT, congested_sioux_falls, exact_optimum, selfish_engine, tight_line
+from tests.relaxation_cases import congested_sioux_falls, selfish_engine, tight_line
 
 
 def _price_bound(eng: Engine) -> float:
@@ -79,43 +80,6 @@ def test_master_prices_each_plan_at_its_true_cost() -> None:
     sol = m.solve(30.0)
     assert sol is not None
     assert sol[0] == pytest.approx(evaluate(eng, rows, np.arange(eng.n_cars)).cost, rel=1e-9)
-
-
-@pytest.mark.parametrize("make", SMALL_EXACT)
-def test_converged_bound_is_the_master_lp_and_below_the_optimum(data_dir, make) -> None:  # type: ignore[no-untyped-def]
-    p = make()
-    optimum = exact_optimum(p)
-    eng, rows = selfish_engine(p)
-    start = evaluate(eng, rows, np.arange(eng.n_cars))
-    center = (eng.mu.copy(), eng.lam.copy())
-    price_bound = _price_bound(eng)
-    # cap = H: waiting is exact on every plan, so the bound at the start prices is at least theirs
-    at_center = waited_bound(eng, eng.H)[0]
-    assert at_center >= price_bound - 1e-6 * abs(price_bound)
-    cg = refine_bound(eng, [rows], center, time.perf_counter() + 60, cap=eng.H)
-    assert cg.converged
-    assert cg.lower >= at_center - 1e-9
-    assert cg.lower <= optimum + 1e-6 * abs(optimum)
-    assert cg.lp_value <= start.cost + 1e-6  # the master holds the start plan
-    # LP duality: no cheaper plan left, so the bound at the master's duals is its value (or above it:
-    # the bound's station counts are integers, the master's are not)
-    assert cg.lower >= cg.lp_value - 5 * VALUE_RTOL * abs(cg.lp_value)
-    assert cg.lp_value <= optimum + 1e-6 * abs(optimum)  # a relaxation of the exact model
-
-
-def test_solver_chooses_among_the_plans_its_stronger_price_iterations_generated(data_dir) -> None:  # type: ignore[no-untyped-def]
-    from solver_core.check import check_schedule
-    from solver_core.solvers.scalable import solve_scalable
-
-    p = congested_sioux_falls()
-    s = solve_scalable(p, time_limit=6, target_gap=1e-4)
-    note = next(n for n in s.notes if n.startswith("best choice of their"))
-    chosen = float(note.split(" plans: ")[1].split(" ")[0])
-    served = int(s.notes[0].split(" over ")[1].split(" ")[0])
-    assert int(note.split("best choice of their ")[1].split(" ")[0]) > 2 * served  # more than the start plans
-    assert s.bound is not None and s.objective is not None
-    assert s.bound <= s.objective <= chosen + 0.01  # the note rounds to cents
-    assert not check_schedule(p, s)
 
 
 def test_exact_solves_in_a_forked_child_after_highs_ran_in_this_process() -> None:

@@ -11,7 +11,7 @@ import pytest
 
 from solver_core.check import check_schedule
 from solver_core.lagrange.colgen import refine_bound, waited_bound
-from solver_core.lagrange.core import K_CHARGE, K_WAIT, VALUE_RTOL
+from solver_core.lagrange.core import K_CHARGE, K_WAIT, VALUE_RTOL, Engine
 from solver_core.lagrange.improve import evaluate
 from solver_core.lagrange.strong import best_responses, strong_prices
 from solver_core.problem import Car, CarState, Position
@@ -32,12 +32,10 @@ def test_slices_written_over_give_the_values_of_fresh_ones(data_dir) -> None:  #
     fresh = eng.waited_values(6)
     reused = eng.waited_values(6, into=old[1])
     assert fresh is not None and reused is not None
-    assert all(a is b for a, b in zip(reused[1][0], old[1][0], strict=True))  # written over, not allocated
+    assert all(a is b for a, b in zip(reused[1], old[1], strict=True))  # written over, not allocated
     assert np.array_equal(fresh[0], reused[0])
-    assert not np.array_equal(fresh[0], old[0][0])  # the prices did change the values
-    stacks = [np.stack(slices) for slices in reused[1]]
-    for got, want in zip(best_responses(eng, stacks), best_responses(eng, [np.stack(x) for x in fresh[1]]),
-                         strict=True):
+    assert not np.array_equal(fresh[0], old[0])  # the prices did change the values
+    for got, want in zip(best_responses(eng, reused[1]), best_responses(eng, fresh[1]), strict=True):
         assert np.array_equal(got, want)
 
 
@@ -58,7 +56,7 @@ def test_compiled_walks_match_the_python_reference(data_dir, case) -> None:  # t
                       [Car("far", "n1", CarState(Position.ON_EDGE, 75.0, edge=("n0", "n1"), progress_km=10.0))],
                       horizon=12)
         far_eng, _ = selfish_engine(far)
-        stacks = [np.stack(x) for x in far_eng.waited_values(3)[1]]
+        stacks = far_eng.waited_values(3)[1]
         got = best_responses(far_eng, stacks)
         assert got[2].shape[0] == 0
         assert all(np.array_equal(a, b) for a, b in zip(got, best_responses(far_eng, stacks, reference=True),
@@ -71,7 +69,7 @@ def test_compiled_walks_match_the_python_reference(data_dir, case) -> None:  # t
         eng.lam = eng.lam + rng.normal(0.0, 3.0, eng.lam.shape) * (trial > 0)
         waited = eng.waited_values(5)
         assert waited is not None
-        stacks = [np.stack(x) for x in waited[1]]
+        stacks = waited[1]
         got, want = best_responses(eng, stacks), best_responses(eng, stacks, reference=True)
         for a, b in zip(got, want, strict=True):
             assert np.array_equal(a, b)
@@ -80,29 +78,46 @@ def test_compiled_walks_match_the_python_reference(data_dir, case) -> None:  # t
     assert waits > 0  # some walks wait, so slices beyond the first are read
 
 
+def _price_bound(eng: Engine) -> float:
+    """The price iterations' bound (waiting by a shared price per group) at the engine's prices."""
+    eng.backward()
+    return eng.lower_bound(eng.car_values(), eng.sub_values()[0])
+
+
 @pytest.mark.parametrize("make", SMALL_EXACT)
-def test_bound_is_below_the_optimum_and_the_converged_column_generation(data_dir, make) -> None:  # type: ignore[no-untyped-def]
+def test_both_methods_bound_the_same_relaxation_below_the_optimum(data_dir, make) -> None:  # type: ignore[no-untyped-def]
+    """Column generation converged and the stronger price iterations, with waiting exact (cap = H),
+    from the same start: the first is the relaxation's best bound (its master LP's value), the second
+    stays below it; both below the exact optimum."""
     p = make()
     optimum = exact_optimum(p)
     eng, rows = selfish_engine(p)
-    plan = evaluate(eng, rows, np.arange(eng.n_cars))
+    start = evaluate(eng, rows, np.arange(eng.n_cars))
     center = (eng.mu.copy(), eng.lam.copy())
+    price_bound = _price_bound(eng)
+    # waiting exact on every plan, so the bound at the start prices is at least the price iterations'
     at_center = waited_bound(eng, eng.H)[0]
-    st = strong_prices(eng, center, time.perf_counter() + 30, lambda: plan.cost, cap=eng.H, max_iterations=60)
-    assert st.iterations == 60 and st.prices is not None
-    assert st.lower >= at_center  # its first iteration is at the centre
-    assert st.lower <= optimum + 1e-6 * abs(optimum)
-    # the engine is left at the best prices: the bound there is the one returned
-    assert waited_bound(eng, eng.H)[0] == pytest.approx(st.lower, rel=1e-9)
-    # the same relaxation's best bound (waiting exact: cap = H) by the other method
+    assert at_center >= price_bound - 1e-6 * abs(price_bound)
     cg = refine_bound(eng, [rows], center, time.perf_counter() + 60, cap=eng.H)
     assert cg.converged
+    assert cg.lower >= at_center - 1e-9
+    assert cg.lower <= optimum + 1e-6 * abs(optimum)
+    assert cg.lp_value <= start.cost + 1e-6  # the master holds the start plan
+    # LP duality: no cheaper plan left, so the bound at the master's duals is its value (or above it:
+    # the bound's station counts are integers, the master's are not)
+    assert cg.lower >= cg.lp_value - 5 * VALUE_RTOL * abs(cg.lp_value)
+    assert cg.lp_value <= optimum + 1e-6 * abs(optimum)  # a relaxation of the exact model
+    st = strong_prices(eng, center, time.perf_counter() + 30, lambda: start.cost, cap=eng.H, max_iterations=60)
+    assert st.iterations == 60 and st.prices is not None
+    assert st.lower >= at_center  # its first iteration is at the centre
     assert st.lower <= cg.lp_value + 5 * VALUE_RTOL * abs(cg.lp_value)
+    # the engine is left at the best prices: the bound there is the one returned
+    assert waited_bound(eng, eng.H)[0] == pytest.approx(st.lower, rel=1e-9)
 
 
 def test_iterations_lift_the_bound_above_the_price_iterations(data_dir) -> None:  # type: ignore[no-untyped-def]
     """On a congested case, 30 iterations lift the bound well above its value at their start (measured:
-    805.9 against 793.3; the price iterations' bound at that start is 785.2)."""
+    808.3 against 793.3; the price iterations' bound at that start is 785.2)."""
     p = congested_sioux_falls()
     eng, rows = selfish_engine(p)
     plan = evaluate(eng, rows, np.arange(eng.n_cars))
@@ -114,9 +129,15 @@ def test_iterations_lift_the_bound_above_the_price_iterations(data_dir) -> None:
     assert st.lower > at_center + 5.0
 
 
-def test_solver_states_the_stronger_bound(data_dir) -> None:  # type: ignore[no-untyped-def]
+def test_solver_states_the_stronger_bound_and_chooses_among_their_plans(data_dir) -> None:  # type: ignore[no-untyped-def]
     p = congested_sioux_falls()
     s = scalable.solve_scalable(p, time_limit=6, target_gap=1e-4)
+    # up to MIP_MAX_CARS cars, a MIP over the plans the iterations generated
+    mip = next(n for n in s.notes if n.startswith("best choice of their"))
+    chosen = float(mip.split(" plans: ")[1].split(" ")[0])
+    served = int(s.notes[0].split(" over ")[1].split(" ")[0])
+    assert int(mip.split("best choice of their ")[1].split(" ")[0]) > 2 * served  # more than the start plans
+    assert s.objective is not None and s.objective <= chosen + 0.01  # the note rounds to cents
     note = next(n for n in s.notes if n.startswith("price iterations with waiting priced per path"))
     strong = float(note.split(" bound ")[1].split(" ")[0])
     weak = float(note.split("(price iterations ")[1].split(")")[0])
@@ -125,7 +146,7 @@ def test_solver_states_the_stronger_bound(data_dir) -> None:  # type: ignore[no-
     assert s.bound is not None and s.objective is not None and s.bound <= s.objective
     assert not check_schedule(p, s)
     assert s.bound == pytest.approx(max(strong, weak), abs=0.01)
-    assert strong > weak + 2.0  # on this congested case (measured: 808.7 against 802.4)
+    assert strong > weak + 2.0  # on this congested case (measured: 811.2-811.4 against 802.4)
 
 
 def test_cap_follows_the_longest_wait_the_window_and_the_memory(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]

@@ -28,7 +28,7 @@ import numpy as np
 
 from solver_core.lagrange.core import K_CHARGE, K_DRIVE, VALUE_RTOL, Engine
 from solver_core.lagrange.improve import evaluate
-from solver_core.lagrange.waited import walk_waited
+from solver_core.lagrange.waited import waited_rows
 
 #: Weight of the best prices so far in the prices handed to the pricing DP (Wentges smoothing; the
 #: master's raw duals swing far while it holds few plans per car).
@@ -248,7 +248,7 @@ def master_of(eng: Engine, plans: list[np.ndarray]) -> Master:
 
 
 def waited_bound(eng: Engine, cap: int, deadline: float | None = None
-                 ) -> tuple[float, np.ndarray, list[list[np.ndarray]]] | None:
+                 ) -> tuple[float, np.ndarray, list[np.ndarray]] | None:
     """The lower bound at the engine's (mu, lam) with every car's waiting priced by the waited-steps
     DP (exact up to `cap` waited steps), each car's DP value, and the DP's value tensors; None if
     the DP would end past `deadline` (`Engine.waited_values`)."""
@@ -321,9 +321,7 @@ def refine_bound(eng: Engine, plans: list[np.ndarray], center: tuple[np.ndarray,
             neg = np.arange(eng.n_cars)
         else:  # the cars whose DP plan has a negative reduced cost (float32 values)
             neg = np.flatnonzero(values - sigma < -(REDUCED_EPS + VALUE_RTOL * np.abs(values)))
-        dc, lam_ch = eng.drive_costs(eng.mu), eng.charge_prices()
-        new = [walk_waited(eng, int(c), slices[eng.block_of[c]], None, dc, lam_ch) for c in neg.tolist()]
-        added = master.add(columns_of(eng, np.concatenate(new), neg)) if new else 0
+        added = master.add(columns_of(eng, waited_rows(eng, slices, neg), neg)) if neg.size else 0
         pricing = time.perf_counter() - priced_from  # the DP, the walks and the new columns
         best.iterations += 1
         if alpha == 0.0 and sigma is not None and neg.size == 0:

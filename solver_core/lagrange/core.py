@@ -321,49 +321,54 @@ class Engine:
             V[k, :, P: P + L1, :] = Vk
 
     def waited_values(self, cap: int, *, keep: bool = True, reference: bool = False, deadline: float | None = None,
-                      into: list[list[np.ndarray]] | None = None) -> tuple[np.ndarray, list[list[np.ndarray]]] | None:
+                      into: list[np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]] | None:
         """The waited-steps DP, for re-plans and bounds where waiting must be priced per path: per
         block, value tensors by waited steps s = 0..cap (absolute, W0 included), where a waiting step
         from s costs w_wait*(2s+1), the true quadratic increment, and leads to slice s+1 (slice cap
         keeps its increment). Returns each car's value (at its start, in the slice of the steps it has
-        waited) and, with `keep`, every block's slices (the blocks' own tensors V left as they were).
+        waited) and, with `keep`, every block's slices as one array, [s] for s waited steps (the blocks'
+        own tensors V left as they were).
         Without `keep` (a bound alone) two tensors are used in turn: the blocks' own V, overwritten
         (run `backward` before using them again), and one fresh. With `deadline`: None as soon as the
         passes left, each at the time the last one took (its allocation included: the first touch of
         fresh memory can cost more than the pass), would end past it. `into`: the slices of an earlier
-        call with the same `cap` and `keep`, written over instead of allocated anew (the states a pass
-        skips are unreachable from every car's start, so what they held before is never read)."""
+        call with the same `cap`, written over instead of filled anew (the states a pass skips are
+        unreachable from every car's start, so what they held before is never read)."""
         f = self.dtype
         dc = self.drive_costs(self.mu).astype(f)
         lam_ch = self.charge_prices()
         values = self.entry_cost(self.mu)
-        kept: list[list[np.ndarray]] = []
+        kept: list[np.ndarray] = []
         passes_left = (cap + 1) * len(self.blocks)
         for b, blk in enumerate(self.blocks):
             chc = (blk.cc + lam_ch[:, :, None]).astype(f)
             cs = self._cars_of_block[b]
             s0 = np.minimum(self.w0[cs], cap)
-            spare = None if keep else np.full(blk.V.shape, INF, dtype=f)
-            slices: list[np.ndarray] = [np.empty(0, dtype=f)] * (cap + 1)
+            fresh = into is None
+            if keep:  # pages untouched until each pass fills its slice (its first touch timed with it)
+                stack = np.empty((cap + 1, *blk.V.shape), dtype=f) if into is None else into[b]
+                kept.append(stack)
+            else:
+                spare = np.full(blk.V.shape, INF, dtype=f)
+            after: np.ndarray | None = None  # slice s + 1, where a wait from slice s leads (none from cap)
             for s in range(cap, -1, -1):
                 started = time.perf_counter()
-                if keep and into is not None:
-                    slices[s] = into[b][s]
-                elif keep:
-                    slices[s] = np.full(blk.V.shape, INF, dtype=f)  # each pass writes its own slice
+                if keep:
+                    out = stack[s]
+                    if fresh:
+                        out.fill(INF)
                 else:
-                    slices[s] = blk.V if s % 2 == 0 else spare  # the other one holds slice s + 1
+                    out = blk.V if s % 2 == 0 else spare  # the other one holds slice s + 1
                 price = np.full(blk.G, self.w_wait * (2 * s + 1), dtype=f)
-                self._backward_block(blk, price, dc, chc, wait_into=slices[s + 1] if s < cap else None,
-                                     out=slices[s], reference=reference)
+                self._backward_block(blk, price, dc, chc, wait_into=after, out=out,
+                                     reference=reference)
+                after = out
                 m = cs[s0 == s]
-                values[m] += self.start_values(b, m, slices[s])
+                values[m] += self.start_values(b, m, out)
                 passes_left -= 1
                 now = time.perf_counter()
                 if deadline is not None and passes_left and now + passes_left * (now - started) > deadline:
                     return None
-            if keep:
-                kept.append(slices)
         return values, kept
 
     # ------------------------------------------------------------------ dual value

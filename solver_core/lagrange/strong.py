@@ -22,8 +22,7 @@ import numpy as np
 
 from solver_core.lagrange.core import INF, Engine
 from solver_core.lagrange.improve import evaluate
-from solver_core.lagrange.kernels import waited_walk
-from solver_core.lagrange.waited import walk_waited
+from solver_core.lagrange.waited import waited_rows
 
 #: The first step's fraction of each block's Polyak step: the target is a plan's cost, well above the
 #: bound this relaxation reaches, and longer steps zigzag (Irish 1000 cars / 5 s, seeds 1-2: bounds
@@ -44,23 +43,8 @@ def best_responses(eng: Engine, stacks: list[np.ndarray], *, reference: bool = F
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Edge counts v (E, H), station counts U (stations, H) and decision rows (by car) of every car's
     cheapest plan along the waited-steps value tensors of each block, `stacks[b][s]` for s waited
-    steps (capacity ignored: the relaxation's own best responses). The walks are a compiled kernel;
-    `reference`: by `waited.walk_waited`, car by car in Python, the kernel's cross-check."""
-    dc, lam_ch = eng.drive_costs(eng.mu), eng.charge_prices()
-    if reference:
-        parts = [walk_waited(eng, c, list(stacks[eng.block_of[c]]), None, dc, lam_ch) for c in range(eng.n_cars)]
-    else:
-        parts = []
-        skip_all = (eng.entry_edge >= 0) & (eng.entry_steps > eng.H)
-        for b, blk in enumerate(eng.blocks):
-            cars = eng._cars_of_block[b]
-            buf = np.empty((cars.size * (eng.H + 2), 6), dtype=np.int64)
-            n = waited_walk(stacks[b], blk.P, cars, eng.group_of, eng.start_node, eng.start_level, eng.start_step,
-                            eng.w0, eng.dest, eng.arr, skip_all[cars], float(eng.w_wait), eng.out_pad, blk.cons,
-                            blk.lmin, eng.tau, eng.head, dc, eng.ch_row, blk.gain, blk.cc, lam_ch, eng.H, buf)
-            parts.append(buf[:n])
-    rows = np.concatenate(parts) if parts else np.zeros((0, 6), dtype=np.int64)
-    rows = rows[np.argsort(rows[:, 0], kind="stable")]
+    steps (capacity ignored: the relaxation's own best responses; `waited.waited_rows`)."""
+    rows = waited_rows(eng, stacks, np.arange(eng.n_cars), reference=reference)
     sim = evaluate(eng, rows, np.arange(eng.n_cars))
     return sim.v, sim.U, rows
 
@@ -86,10 +70,9 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
     # the slices are allocated once, outside the iterations' timing: the first touch of fresh memory
     # can cost more than the passes over it (1 s for 0.5 GB on this VM, 0.1 s for the same reused)
     stacks = [np.full((cap + 1, *blk.V.shape), INF, dtype=eng.dtype) for blk in eng.blocks]
-    slices = [list(stack) for stack in stacks]  # views: the DP writes each slice into its stack
     per_iter = 0.0
     while best.iterations < max_iterations and (started := time.perf_counter()) + per_iter <= deadline:
-        waited = eng.waited_values(cap, deadline=deadline, into=slices)
+        waited = eng.waited_values(cap, deadline=deadline, into=stacks)
         if waited is None:
             break  # the DP would end past the deadline
         values = waited[0]
@@ -113,7 +96,7 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
         if n_mu + n_lam <= 0:
             break  # the best responses are the copies' minimisers: this bound is the relaxation's best
         # each block its own Polyak step: the congestion subgradient is several times the station one
-        # (Irish 1000 cars: |g_mu|^2 about 20k, |g_lam|^2 about 3k), and one shared step left the
+        # (Irish 1000 cars: |g_mu|^2 12-37k, |g_lam|^2 2.6-4.3k over 8 iterations), and one shared step left the
         # station prices, which decide who waits, crawling
         gap = max(target() - lower, 1e-9)
         if n_mu > 0:

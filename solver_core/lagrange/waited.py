@@ -19,6 +19,7 @@ import numpy as np
 
 from solver_core.lagrange.core import K_ARRIVE, K_CHARGE, K_DRIVE, K_END, K_WAIT, Engine, SimResult
 from solver_core.lagrange.improve import combined, evaluate, never, others_of, plan_rows, set_marginal_prices
+from solver_core.lagrange.kernels import waited_walk
 
 #: Waited steps tracked exactly; beyond it each further step is priced at the cap's increment.
 WAIT_CAP = 16
@@ -54,7 +55,7 @@ def best_move(eng: Engine, c: int, k: int, node: int, level: int, here: np.ndarr
     return best
 
 
-def walk_waited(sub: Engine, c: int, slices: list[np.ndarray], used: np.ndarray | None,
+def walk_waited(sub: Engine, c: int, slices: np.ndarray, used: np.ndarray | None,
                 dc: np.ndarray | None = None, lam_ch: np.ndarray | None = None) -> np.ndarray:
     """Decision rows of car c along the waited-steps value tensors of its block (`slices[s]` for s
     waited steps), charging only where `used[station row, k]` leaves a plug (anywhere: None);
@@ -95,6 +96,27 @@ def walk_waited(sub: Engine, c: int, slices: list[np.ndarray], used: np.ndarray 
             if k > H:  # still on the edge at the horizon: its terminal cost is priced by `evaluate`
                 break
     return np.array(rows, dtype=np.int64).reshape(-1, 6)
+
+
+def waited_rows(eng: Engine, stacks: list[np.ndarray], cars: np.ndarray, *, reference: bool = False) -> np.ndarray:
+    """Decision rows (by car) of `cars` along their blocks' waited-steps value tensors, `stacks[b][s]`
+    for s waited steps, capacity ignored: `walk_waited` for each, by the compiled kernel
+    (`kernels.waited_walk`; `reference`: by `walk_waited` itself, the kernel's cross-check)."""
+    dc, lam_ch = eng.drive_costs(eng.mu), eng.charge_prices()
+    if reference:
+        parts = [walk_waited(eng, c, stacks[eng.block_of[c]], None, dc, lam_ch) for c in cars.tolist()]
+    else:
+        parts = []
+        skip = (eng.entry_edge >= 0) & (eng.entry_steps > eng.H)  # the whole horizon on the first edge
+        for b, blk in enumerate(eng.blocks):
+            mine = cars[eng.block_of[cars] == b]
+            buf = np.empty((mine.size * (eng.H + 2), 6), dtype=np.int64)  # at most a row a step, and the end
+            n = waited_walk(stacks[b], blk.P, mine, eng.group_of, eng.start_node, eng.start_level, eng.start_step,
+                            eng.w0, eng.dest, eng.arr, skip[mine], float(eng.w_wait), eng.out_pad, blk.cons,
+                            blk.lmin, eng.tau, eng.head, dc, eng.ch_row, blk.gain, blk.cc, lam_ch, eng.H, buf)
+            parts.append(buf[:n])
+    rows = np.concatenate(parts) if parts else np.zeros((0, 6), dtype=np.int64)
+    return rows[np.argsort(rows[:, 0], kind="stable")]
 
 
 def _reinsert(eng: Engine, cur: SimResult, rows: np.ndarray, order: np.ndarray,

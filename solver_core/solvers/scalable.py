@@ -77,8 +77,9 @@ STRONG_MIN_CAP = 4
 STRONG_MAX_CAP = 24
 STRONG_ITERATIONS = 16
 #: They run only where this many fit in their window, their tensors' allocation included (else one
-#: waited-steps DP at the best prices): Chicago-Sketch at 1000 cars / 5 s, where 4 tensors of 245 MB
-#: allow 2-3 of them, states 2.4 % with them and 2.0 % without.
+#: waited-steps DP at the best prices): Chicago-Sketch at 1000 cars / 5 s, where memory allows 3
+#: waited steps (4 tensors of 245 MB), stated 2.4 % while they ran there (how many was not recorded)
+#: and 2.0 % with this rule.
 STRONG_MIN_ITERATIONS = 8
 #: Memory their value tensors may take; below two waited steps the stronger bound is one waited-steps
 #: DP at the best prices, from two tensors (Chicago-Sketch at 1000 cars: 245 MB a tensor, whose first
