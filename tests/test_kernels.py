@@ -69,9 +69,14 @@ def test_kernel_matches_numpy_reference(data_dir, make, dtype) -> None:  # type:
     got_waited = eng.waited_values(3)
     assert ref_waited is not None and got_waited is not None
     ref_w, got_w = ref_waited[1], got_waited[1]
+    steps = np.arange(eng.H + 1)[:, None]
     for rs, gs in zip(ref_w, got_w, strict=True):
-        for r, g in zip(rs, gs, strict=True):
-            np.testing.assert_array_equal(r[reachable], g[reachable])
+        for s, (r, g) in enumerate(zip(rs, gs, strict=True)):
+            # slice s: s - 2 waits at least after the start (the most any car had waited is 2)
+            in_slice = steps >= np.minimum(eng.first_step + max(0, s - 2), eng.H)[None, :]
+            if s == 3:
+                assert in_slice.sum() < reachable.sum()  # the last slice skips more
+            np.testing.assert_array_equal(r[in_slice], g[in_slice])
         assert not np.array_equal(rs[0], rs[3])  # the slices differ: waiting is priced per slice
     # each car's value is read off the slice of the steps it has waited, and the same from two
     # slice buffers used in turn

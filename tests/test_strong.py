@@ -107,10 +107,18 @@ def test_both_methods_bound_the_same_relaxation_below_the_optimum(data_dir, make
     # the bound's station counts are integers, the master's are not)
     assert cg.lower >= cg.lp_value - 5 * VALUE_RTOL * abs(cg.lp_value)
     assert cg.lp_value <= optimum + 1e-6 * abs(optimum)  # a relaxation of the exact model
+    polyak = strong_prices(eng, center, time.perf_counter() + 30, lambda: start.cost, cap=eng.H, max_iterations=60,
+                           method="polyak")
+    assert polyak.iterations == 60
     st = strong_prices(eng, center, time.perf_counter() + 30, lambda: start.cost, cap=eng.H, max_iterations=60)
-    assert st.iterations == 60 and st.prices is not None
-    assert st.lower >= at_center  # its first iteration is at the centre
-    assert st.lower <= cg.lp_value + 5 * VALUE_RTOL * abs(cg.lp_value)
+    assert 1 <= st.iterations <= 60 and st.prices is not None  # the bundle stops once its model sees no rise
+    print(optimum, cg.lp_value, polyak.lower, st.lower, st.iterations)
+    for run in (polyak, st):
+        assert run.lower >= at_center  # the first iteration is at the centre
+        assert run.lower <= cg.lp_value + 5 * VALUE_RTOL * abs(cg.lp_value)
+    # the bundle's cutting-plane model climbs to the relaxation's best bound, Polyak steps not as far
+    assert st.lower >= polyak.lower
+    assert st.lower >= cg.lp_value - 3e-3 * abs(cg.lp_value)  # measured: 0.12 % below on tight_line
     # the engine is left at the best prices: the bound there is the one returned
     assert waited_bound(eng, eng.H)[0] == pytest.approx(st.lower, rel=1e-9)
 

@@ -269,12 +269,13 @@ class Engine:
 
     def _backward_block(self, blk: Block, pi: np.ndarray, dc: np.ndarray, chc: np.ndarray,
                         wait_into: np.ndarray | None = None, *, out: np.ndarray | None = None,
-                        reference: bool = False) -> None:
+                        reference: bool = False, first_step: np.ndarray | None = None) -> None:
         """One backward pass over the time layers for all groups of `blk`, into `out` (a tensor shaped
         like `blk.V` with INF outside the levels; default `blk.V`); `dc[e, k]` is the priced cost of
         driving edge e from step k, `chc[s, k, d]` that of charging d levels at station row s in step
         k; a waiting step costs `pi` and leads to the same tensor, or to `wait_into` when given (the
-        next waited-steps slice)."""
+        next waited-steps slice). `first_step`: per node, the first step computed (default the engine's
+        `first_step`; the states before it are left as they are)."""
         V = blk.V if out is None else out
         V[self.H, :, blk.P: blk.P + blk.L1, :] = blk.vctg
         after_wait = V if wait_into is None else wait_into
@@ -282,7 +283,8 @@ class Engine:
             self._backward_block_numpy(blk, V, pi, dc[self.perm], chc, after_wait)
             return
         backward_layers(V, after_wait, pi, chc, self.ch_row, blk.gain, self.out_pad, self.tau, self.head, blk.cons,
-                        dc, blk.dest, blk.arr, self.first_step, blk.lmin, blk.P, blk.L1, self.H)
+                        dc, blk.dest, blk.arr, self.first_step if first_step is None else first_step, blk.lmin,
+                        blk.P, blk.L1, self.H)
 
     def _backward_block_numpy(self, blk: Block, V: np.ndarray, pi: np.ndarray, dc: np.ndarray, chc: np.ndarray,
                               after_wait: np.ndarray) -> None:
@@ -333,7 +335,10 @@ class Engine:
         passes left, each at the time the last one took (its allocation included: the first touch of
         fresh memory can cost more than the pass), would end past it. `into`: the slices of an earlier
         call with the same `cap`, written over instead of filled anew (the states a pass skips are
-        unreachable from every car's start, so what they held before is never read)."""
+        unreachable from every car's start, so what they held before is never read).
+        Slice s skips the first max(0, s - W) steps after each node's first step as well (W: the most
+        steps any car of the block had waited at its start): a car waits at most once per step, so it
+        cannot be in slice s sooner (exact: a state a car can be in reads only such states)."""
         f = self.dtype
         dc = self.drive_costs(self.mu).astype(f)
         lam_ch = self.charge_prices()
@@ -344,6 +349,7 @@ class Engine:
             chc = (blk.cc + lam_ch[:, :, None]).astype(f)
             cs = self._cars_of_block[b]
             s0 = np.minimum(self.w0[cs], cap)
+            waited_before = int(self.w0[cs].max(initial=0))
             fresh = into is None
             if keep:  # pages untouched until each pass fills its slice (its first touch timed with it)
                 stack = np.empty((cap + 1, *blk.V.shape), dtype=f) if into is None else into[b]
@@ -360,8 +366,10 @@ class Engine:
                 else:
                     out = blk.V if s % 2 == 0 else spare  # the other one holds slice s + 1
                 price = np.full(blk.G, self.w_wait * (2 * s + 1), dtype=f)
+                skip = max(0, s - waited_before)
+                first = None if skip == 0 else np.minimum(self.first_step + skip, self.H)
                 self._backward_block(blk, price, dc, chc, wait_into=after, out=out,
-                                     reference=reference)
+                                     reference=reference, first_step=first)
                 after = out
                 m = cs[s0 == s]
                 values[m] += self.start_values(b, m, out)

@@ -16,17 +16,19 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from solver_core.lagrange.bundle import ProximalBundle
 from solver_core.lagrange.core import INF, Engine
 from solver_core.lagrange.improve import evaluate
 from solver_core.lagrange.waited import waited_rows
 
 #: The first step's fraction of each block's Polyak step: the target is a plan's cost, well above the
 #: bound this relaxation reaches, and longer steps zigzag (Irish 1000 cars / 5 s, seeds 1-2: bounds
-#: 37.30k / 35.87k with 0.125, 37.00k / 35.72k with 0.25).
+#: 37.30k / 35.87k with 0.125, 37.00k / 35.72k with 0.25). The bundle method's first step is this
+#: step (its first 5 from the same start at Irish 1000 cars: 37.01k with 0.125, 36.83k with 0.5).
 FIRST_THETA = 0.125
 #: iterations without a better bound before the step is halved
 STALL = 3
@@ -37,6 +39,7 @@ class StrongResult:
     lower: float  # best bound found (-inf if none)
     prices: tuple[np.ndarray, np.ndarray] | None  # (mu, lam) of `lower`
     iterations: int
+    history: list[float] = field(default_factory=list)  # every iteration's bound, in order
 
 
 def best_responses(eng: Engine, stacks: list[np.ndarray], *, reference: bool = False
@@ -52,7 +55,8 @@ def best_responses(eng: Engine, stacks: list[np.ndarray], *, reference: bool = F
 def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: float, target: Callable[[], float],
                   *, cap: int, first_estimate: float = 0.0, max_iterations: int = 1000,
                   on_plans: Callable[[np.ndarray], object] | None = None,
-                  on_bound: Callable[[float, tuple[np.ndarray, np.ndarray]], bool] | None = None) -> StrongResult:
+                  on_bound: Callable[[float, tuple[np.ndarray, np.ndarray]], bool] | None = None,
+                  method: str = "bundle") -> StrongResult:
     """Polyak subgradient steps on (mu, lam) from `center` towards `target()` (the best plan's cost,
     read at each step), with each car priced by the waited-steps DP up to `cap` waited steps, until
     no iteration fits before `deadline` (judged by the last ones' time; none is started unless
@@ -71,6 +75,7 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
     # can cost more than the passes over it (1 s for 0.5 GB on this VM, 0.1 s for the same reused)
     stacks = [np.full((cap + 1, *blk.V.shape), INF, dtype=eng.dtype) for blk in eng.blocks]
     per_iter = 0.0
+    bundle: ProximalBundle | None = None
     while best.iterations < max_iterations and (started := time.perf_counter()) + per_iter <= deadline:
         waited = eng.waited_values(cap, deadline=deadline, into=stacks)
         if waited is None:
@@ -79,11 +84,12 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
         minima, v_star, u_star = eng.coupling_minima()
         lower = eng.lower_bound(values, minima)
         best.iterations += 1
+        best.history.append(lower)
         if lower > best.lower:
             best.lower, best.prices, stall = lower, (eng.mu.copy(), eng.lam.copy()), 0
             if on_bound is not None and on_bound(lower, best.prices):
                 break
-        else:
+        elif method == "polyak":
             stall += 1
             if stall >= STALL:
                 theta, stall = 0.5 * theta, 0
@@ -99,10 +105,19 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
         # (Irish 1000 cars: |g_mu|^2 12-37k, |g_lam|^2 2.6-4.3k over 8 iterations), and one shared step left the
         # station prices, which decide who waits, crawling
         gap = max(target() - lower, 1e-9)
-        if n_mu > 0:
-            eng.mu = eng.mu + (theta * gap / n_mu) * g_mu
-        if n_lam > 0:
-            eng.lam = eng.lam + (theta * gap / n_lam) * g_lam
+        if method == "bundle":
+            if bundle is None:
+                bundle = ProximalBundle.start([eng.mu, eng.lam], lower, [g_mu, g_lam], FIRST_THETA * gap)
+            else:
+                bundle.observe(lower, [g_mu, g_lam])
+            eng.mu, eng.lam = bundle.trial()
+            if bundle.predicted <= 1e-9 * max(1.0, abs(bundle.value)):
+                break  # the model sees no rise left: the centre is the relaxation's best bound
+        else:
+            if n_mu > 0:
+                eng.mu = eng.mu + (theta * gap / n_mu) * g_mu
+            if n_lam > 0:
+                eng.lam = eng.lam + (theta * gap / n_lam) * g_lam
         now = time.perf_counter()
         per_iter = now - started if best.iterations == 1 else 0.5 * (per_iter + now - started)
     if best.prices is not None:

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from solver_core.deadline import DeadlineExceeded, Forked, LatestValue, can_fork
 from solver_core.discretise import Discretisation
@@ -73,6 +74,7 @@ STRONG_SHARE = 0.95
 #: WAITED_MAX_BYTES would not hold cap + 1 value tensors. Fixed caps, seed 1: Irish 1000 cars / 5 s
 #: 8.3 % with 8, 9.1 % with 12; Irish 2000 / 15 s 12.2 % with 7, 11.1 % with 12; Sioux Falls 2000 /
 #: 15 s 14.0 % with 8, 11.5 % with 12, 10.7 % with 16.
+STRONG_METHOD = "bundle"
 STRONG_MIN_CAP = 4
 STRONG_MAX_CAP = 24
 STRONG_ITERATIONS = 16
@@ -401,7 +403,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
 
         st = strong_prices(eng, center, dual_end - integer_s, best.target, cap=cap, first_estimate=strong_cost,
                            max_iterations=max(0, max_iterations - best.iterations), on_plans=collect,
-                           on_bound=on_bound)
+                           on_bound=on_bound, method=STRONG_METHOD)
         best.iterations += st.iterations  # `max_iterations` counts the price iterations of both kinds
         lower, prices = st.lower, st.prices
         notes.append(f"price iterations with waiting priced per path (exact to {cap} waited steps): "
@@ -479,7 +481,17 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
     """`solve_scalable`, also returning its prices and plans for a warm start of the next tick.
     `parallel` (default: where fork is available) runs the local search in a forked child while this
     process runs the price iterations, each for the whole budget; `search_share` splits the budget
-    between them otherwise."""
+    between them otherwise. BLAS runs on one thread meanwhile: the two processes have a core each,
+    and OpenBLAS's second thread, spinning against the other process, made the bundle step's small
+    QP 46 ms instead of 5.6 ms (Sioux Falls, 2000 cars)."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _solve_scalable_state(problem, time_limit, warm_start, target_gap, max_iterations, search_share,
+                                     parallel)
+
+
+def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmStart | None, target_gap: float,
+                          max_iterations: int, search_share: float, parallel: bool | None
+                          ) -> tuple[Schedule, WarmStart]:
     t0 = time.perf_counter()
     disc = Discretisation(problem)
     setups, unserved = split_cars(disc)
