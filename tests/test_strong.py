@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from solver_core.check import check_schedule
+from solver_core.lagrange import strong
 from solver_core.lagrange.colgen import refine_bound, waited_bound
 from solver_core.lagrange.core import K_CHARGE, K_WAIT, VALUE_RTOL, Engine
 from solver_core.lagrange.improve import evaluate
@@ -37,6 +38,38 @@ def test_slices_written_over_give_the_values_of_fresh_ones(data_dir) -> None:  #
     assert not np.array_equal(fresh[0], old[0])  # the prices did change the values
     for got, want in zip(best_responses(eng, reused[1]), best_responses(eng, fresh[1]), strict=True):
         assert np.array_equal(got, want)
+
+
+def test_spare_slice_memory_gives_the_iterations_of_fresh_memory(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """The slices carved out of the last solve's memory, here larger than needed and full of garbage
+    (-1, where the level padding must be INF), give the same bound trajectory as fresh memory; the
+    memory is kept for the next solve and used again, not reallocated; a solve that finds it in use
+    gets memory of its own."""
+    eng, rows = selfish_engine(congested_sioux_falls())
+    plan = evaluate(eng, rows, np.arange(eng.n_cars))
+    scalable._init_prices_from(eng, plan)
+    center = (eng.mu.copy(), eng.lam.copy())
+
+    def run() -> list[float]:
+        out = strong_prices(eng, center, time.perf_counter() + 60, lambda: plan.cost, cap=5, max_iterations=6)
+        assert out.iterations == 6
+        return out.history
+
+    strong.release_slices()
+    assert strong.spare_bytes() == 0
+    fresh = run()
+    kept = strong._spare[0]
+    assert kept is not None and strong.spare_bytes() == kept.nbytes
+    garbage = np.full(kept.size + 1000, -1.0, dtype=kept.dtype)
+    strong._spare[0] = garbage
+    assert run() == fresh
+    assert strong._spare[0] is garbage  # large enough: used again
+    with strong._spare_lock:  # another thread's solve holds it
+        assert strong.spare_bytes() == 0
+        assert run() == fresh
+    assert strong._spare[0] is garbage
+    strong.release_slices()
+    assert strong._spare[0] is None
 
 
 @pytest.mark.parametrize("case", ["congested", "edges_and_waits"])

@@ -14,8 +14,10 @@ steps, 4 ms of it the walks).
 
 from __future__ import annotations
 
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,6 +34,53 @@ from solver_core.lagrange.waited import waited_rows
 FIRST_THETA = 0.125
 #: iterations without a better bound before the step is halved
 STALL = 3
+
+
+#: The memory of the last solve's slices, kept for the next one in this process (the RHC loop's next
+#: tick): the first touch of fresh memory costs 1.2-1.5 s for 0.5 GB on this VM, filling touched
+#: memory again 0.1 s. At most WAITED_MAX_BYTES of `solvers/scalable.py` (the cap keeps the slices
+#: within it); a solve that finds it in use (another thread's) allocates its own.
+_spare: list[np.ndarray | None] = [None]
+_spare_lock = threading.Lock()
+
+
+@contextmanager
+def slice_stacks(eng: Engine, cap: int) -> Iterator[list[np.ndarray]]:
+    """cap + 1 value tensors per block, filled with INF (their level padding must be INF), carved out
+    of the spare memory where it is large enough, else out of fresh memory that becomes the spare."""
+    shapes = [(cap + 1, *blk.V.shape) for blk in eng.blocks]
+    sizes = [int(np.prod(shape)) for shape in shapes]
+    mine = _spare_lock.acquire(blocking=False)
+    try:
+        flat = _spare[0] if mine else None
+        if flat is None or flat.size < sum(sizes) or flat.dtype != eng.dtype:
+            if mine:
+                _spare[0] = flat = None  # freed before the new one is allocated
+            flat = np.empty(sum(sizes), dtype=eng.dtype)
+            if mine:
+                _spare[0] = flat
+        stacks, at = [], 0
+        for shape, size in zip(shapes, sizes, strict=True):
+            stack = flat[at: at + size].reshape(shape)
+            stack.fill(INF)
+            stacks.append(stack)
+            at += size
+        yield stacks
+    finally:
+        if mine:
+            _spare_lock.release()
+
+
+def spare_bytes() -> int:
+    """Bytes of spare slice memory a solve started now could use (0 while another thread holds it)."""
+    flat = _spare[0]
+    return 0 if flat is None or _spare_lock.locked() else int(flat.nbytes)
+
+
+def release_slices() -> None:
+    """Free the spare slice memory (`slice_stacks`)."""
+    with _spare_lock:
+        _spare[0] = None
 
 
 @dataclass
@@ -57,8 +106,9 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
                   on_plans: Callable[[np.ndarray], object] | None = None,
                   on_bound: Callable[[float, tuple[np.ndarray, np.ndarray]], bool] | None = None,
                   method: str = "bundle") -> StrongResult:
-    """Polyak subgradient steps on (mu, lam) from `center` towards `target()` (the best plan's cost,
-    read at each step), with each car priced by the waited-steps DP up to `cap` waited steps, until
+    """Steps of a proximal bundle method (`lagrange.bundle`; with `method="polyak"` Polyak subgradient
+    steps) on (mu, lam) from `center`, the first towards `target()` (the best plan's cost; Polyak
+    steps read it at each step), with each car priced by the waited-steps DP up to `cap` waited steps, until
     no iteration fits before `deadline` (judged by the last ones' time; none is started unless
     `first_estimate`, the first with its tensors' allocation, fits).
     Leaves the engine's (mu, lam) at the best bound's prices when one was found (its value tensors are
@@ -68,12 +118,20 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
     """
     best = StrongResult(-np.inf, None, 0)
     eng.mu, eng.lam = center[0].copy(), center[1].copy()
-    theta, stall = FIRST_THETA, 0
     if time.perf_counter() + first_estimate > deadline:
         return best
-    # the slices are allocated once, outside the iterations' timing: the first touch of fresh memory
-    # can cost more than the passes over it (1 s for 0.5 GB on this VM, 0.1 s for the same reused)
-    stacks = [np.full((cap + 1, *blk.V.shape), INF, dtype=eng.dtype) for blk in eng.blocks]
+    # the slices are allocated once, outside the iterations' timing
+    with slice_stacks(eng, cap) as stacks:
+        return _iterate(eng, deadline, target, stacks, best, max_iterations, on_plans, on_bound, method)
+
+
+def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: list[np.ndarray], best: StrongResult,
+             max_iterations: int,
+             on_plans: Callable[[np.ndarray], object] | None,
+             on_bound: Callable[[float, tuple[np.ndarray, np.ndarray]], bool] | None, method: str) -> StrongResult:
+    """`strong_prices`' iterations, along the waited-steps slices `stacks`."""
+    cap = stacks[0].shape[0] - 1
+    theta, stall = FIRST_THETA, 0
     per_iter = 0.0
     bundle: ProximalBundle | None = None
     while best.iterations < max_iterations and (started := time.perf_counter()) + per_iter <= deadline:

@@ -37,7 +37,7 @@ from solver_core.lagrange.assemble import car_paths
 from solver_core.lagrange.colgen import columns_of, master_of, waited_lower
 from solver_core.lagrange.core import K_CHARGE, K_DRIVE, K_WAIT, Engine, SimResult
 from solver_core.lagrange.improve import evaluate, improve, plan_rows
-from solver_core.lagrange.strong import strong_prices
+from solver_core.lagrange.strong import spare_bytes, strong_prices
 from solver_core.lagrange.waited import ruin_recreate
 from solver_core.plan import assemble_schedule
 from solver_core.problem import Problem
@@ -332,9 +332,12 @@ def _strong_cap(eng: Engine, dual: _Dual, window: float, plan: SimResult | None)
 
 
 def _strong_cost(eng: Engine, dual: _Dual, cap: int, *, fresh: bool = True) -> float:
-    """Expected seconds of one stronger price iteration: the waited-steps DP (with the allocation of its
-    cap + 1 tensors when `fresh`) and the walks of every car (compiled, as a price iteration's)."""
-    return _waited_cost(eng, dual, cap + 1 if fresh else 0, cap) + max(0.0, dual.per_iter - dual.per_backward)
+    """Expected seconds of one stronger price iteration: the waited-steps DP (with, when `fresh`, the
+    allocation of the part of its cap + 1 tensors that the last solve's spare memory does not hold)
+    and the walks of every car (compiled, as a price iteration's)."""
+    tensor_bytes = max(1, sum(blk.V.nbytes for blk in eng.blocks))
+    allocated = max(0, cap + 1 - spare_bytes() // tensor_bytes) if fresh else 0
+    return _waited_cost(eng, dual, allocated, cap) + max(0.0, dual.per_iter - dual.per_backward)
 
 
 def _warm_waited_bound(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_gap: float,
