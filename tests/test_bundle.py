@@ -4,14 +4,13 @@ the LP optimum of a concave piecewise-linear function."""
 
 from __future__ import annotations
 
-import highspy
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.optimize import linprog
 
 from solver_core.lagrange.bundle import ProximalBundle, simplex_qp
-from solver_core.lagrange.highs import quiet_highs
 
 
 @settings(max_examples=40, deadline=None)
@@ -44,16 +43,13 @@ def _pwl(A: np.ndarray, b: np.ndarray, x: np.ndarray) -> tuple[float, np.ndarray
 
 
 def _lp_max(A: np.ndarray, b: np.ndarray, box: float) -> float:
-    """max_x min_i b_i + A_i.x over |x_j| <= box, by HiGHS (variables x, z; maximise z)."""
+    """max_x min_i b_i + A_i.x over |x_j| <= box, an LP in (x, z): maximise z, z - A_i.x <= b_i (SciPy's
+    HiGHS: highspy's global thread pool, once started, fails the exact solver's threads=1 solves)."""
     m, d = A.shape
-    h = quiet_highs()
-    inf = highspy.kHighsInf
-    h.addVars(d + 1, np.r_[np.full(d, -box), -inf], np.r_[np.full(d, box), inf])
-    h.changeColsCost(d + 1, np.arange(d + 1, dtype=np.int32), np.r_[np.zeros(d), -1.0])
-    for i in range(m):  # z - A_i.x <= b_i
-        h.addRow(-inf, float(b[i]), d + 1, np.arange(d + 1, dtype=np.int32), np.r_[-A[i], 1.0])
-    h.run()
-    return -float(h.getInfo().objective_function_value)
+    res = linprog(np.r_[np.zeros(d), -1.0], A_ub=np.c_[-A, np.ones(m)], b_ub=b,
+                  bounds=[(-box, box)] * d + [(None, None)], method="highs")
+    assert res.status == 0
+    return -float(res.fun)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

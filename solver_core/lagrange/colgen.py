@@ -18,6 +18,8 @@ does not) or the deadline.
 
 from __future__ import annotations
 
+import os
+import sys
 import time
 from dataclasses import dataclass
 
@@ -25,7 +27,6 @@ import highspy
 import numpy as np
 
 from solver_core.lagrange.core import K_CHARGE, K_DRIVE, VALUE_RTOL, Engine
-from solver_core.lagrange.highs import quiet_highs
 from solver_core.lagrange.improve import evaluate
 from solver_core.lagrange.waited import waited_rows
 
@@ -85,6 +86,23 @@ def columns_of(eng: Engine, rows: np.ndarray, cars: np.ndarray) -> list[Column]:
     return out
 
 
+def _quiet_highs() -> highspy.Highs:
+    """A HiGHS instance with its output off; its constructor prints a banner on stdout (HiGHS 1.16),
+    which this process's stdout (the service's log) is spared."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        h = highspy.Highs()
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+    h.setOptionValue("output_flag", False)
+    return h
+
+
 class Master:
     """The restricted master LP over the columns added so far (HiGHS, warm-started between solves)."""
 
@@ -93,7 +111,7 @@ class Master:
         self.eng = eng
         n, E, H, S = eng.n_cars, eng.E, eng.H, eng.st_all.size
         self.r_edge, self.r_station = n, n + E * H
-        h = quiet_highs()
+        h = _quiet_highs()
         empty_i, empty_f = np.zeros(0, np.int32), np.zeros(0)
         one = np.zeros(1, np.int32)
         h.addRows(n, np.ones(n), np.ones(n), 0, one, empty_i, empty_f)  # convexity
@@ -199,7 +217,7 @@ class Master:
     def best_integer(self, time_limit: float) -> np.ndarray | None:
         """Decision rows of the cheapest choice of one held plan per car within capacity (the master
         with integral plan weights, a MIP for HiGHS, on a copy), or None if none was found in time."""
-        h = quiet_highs()
+        h = _quiet_highs()
         h.passModel(self.h.getModel())
         idx = np.array(self.x_index, dtype=np.int32)
         h.changeColsIntegrality(idx.size, idx, np.full(idx.size, highspy.HighsVarType.kInteger))
