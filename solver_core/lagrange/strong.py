@@ -5,11 +5,12 @@ group, so their dual is the bound of the relaxation in which a car may mix a pla
 with one that does not and pay the convex waiting cost at the average: at 1000 Irish cars it levels
 off near 36.6k while the relaxation with waiting exact per plan certifies 38.85k. Here the car's
 sub-problem is the waited-steps DP (`Engine.waited_values`: waiting exact up to `cap` waited steps,
-each further one at the cap's increment), so the same Polyak subgradient steps on the congestion
-and station prices (mu, lam) climb towards that stronger bound. Column generation reaches the same
-bound in fewer iterations but its master LP takes seconds at 500 cars and more; one iteration here
-is one waited-steps DP and one compiled walk of every car (0.15 s at 1000 Irish cars at 8 waited
-steps, 4 ms of it the walks).
+each further one at the cap's increment), so steps on the congestion and station prices (mu, lam)
+climb towards that stronger bound: a proximal bundle method (`lagrange.bundle`; Irish 1000 cars at 5
+waited steps: 37.64k after 20 iterations, where Polyak steps are after 40), or Polyak steps. Column
+generation reaches the same bound in fewer iterations but its master LP takes seconds at 500 cars
+and more; one iteration here is one waited-steps DP and one compiled walk of every car (0.15 s at
+1000 Irish cars at 8 waited steps, 4 ms of it the walks).
 """
 
 from __future__ import annotations
@@ -116,6 +117,8 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
     best responses (decision rows of every car), e.g. to collect them as columns; `on_bound` each
     better bound and its prices as they are found, and it stops the iterations by returning True.
     """
+    if method not in ("bundle", "polyak"):
+        raise ValueError(f"method must be 'bundle' or 'polyak', not {method!r}")
     best = StrongResult(-np.inf, None, 0)
     eng.mu, eng.lam = center[0].copy(), center[1].copy()
     if time.perf_counter() + first_estimate > deadline:

@@ -68,13 +68,16 @@ SEARCH_SWEEPS = 3
 #: cars: 805.9 / 1082.4 / 2208.4 / 3874.5 against 808.7 / 1086.7 / 2253.0 / 4203.1 with price
 #: iterations of one shared step).
 STRONG_SHARE = 0.95
+#: How they move the prices: a proximal bundle method ("bundle", `lagrange.bundle`) or Polyak steps
+#: ("polyak"). Irish 1000 cars / 5 s, seeds 1-3: 7.66 / 6.98 / 9.07 % against 8.76 / 7.68 / 9.39 %;
+#: Irish 2000 / 15 s 9.08 % against 10.21 %; Sioux Falls 2000 / 15 s 8.38 % against 8.59 % (one run each).
+STRONG_METHOD = "bundle"
 #: Waited steps they track exactly: the most, from STRONG_MIN_CAP to STRONG_MAX_CAP, with which
 #: STRONG_ITERATIONS of them fit in their window (a longer cap prices long waits exactly and lifts the
 #: bound they level off at, but each iteration costs cap + 1 backward passes), fewer only where
 #: WAITED_MAX_BYTES would not hold cap + 1 value tensors. Fixed caps, seed 1: Irish 1000 cars / 5 s
 #: 8.3 % with 8, 9.1 % with 12; Irish 2000 / 15 s 12.2 % with 7, 11.1 % with 12; Sioux Falls 2000 /
 #: 15 s 14.0 % with 8, 11.5 % with 12, 10.7 % with 16.
-STRONG_METHOD = "bundle"
 STRONG_MIN_CAP = 4
 STRONG_MAX_CAP = 24
 STRONG_ITERATIONS = 16
