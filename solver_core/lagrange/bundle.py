@@ -18,14 +18,15 @@ from scipy.optimize import minimize
 
 #: a trial point becomes the centre when the dual rose by at least this share of the model's prediction
 SERIOUS_SHARE = 0.1
-#: serious steps that reach this share of the prediction lengthen the proximal weights (the model is good
-#: that far); SHORTER_RUN null steps in a row, the last where the dual fell, shorten them (each null
-#: step's cut already shortens the next step: shortening at every fall as well, the bound of a small
-#: case stalled 0.6 % below the relaxation's best, against 0.03 %)
+#: a serious step that reaches LONGER_SHARE of the prediction, or LONGER_RUN serious steps in a row
+#: (the weights were too short to reach what the model predicts), lengthen the proximal weights
 LONGER_SHARE = 0.8
 LONGER = 2.0
-#: so do this many serious steps in a row (the weights were too short to reach the model's prediction)
 LONGER_RUN = 3
+#: SHORTER_RUN null steps in a row, the last where the dual fell, shorten them (each null step's cut
+#: already shortens the next step). Small case `tight_line`, 60 iterations, against the relaxation's
+#: best 136.56: 134.24 shortening at every fall, 136.27 after two in a row, 136.52 never (but with
+#: larger falls early at 1000 Irish cars, where only 10-20 iterations fit)
 SHORTER = 0.5
 SHORTER_RUN = 2
 #: cuts kept at most (those the last step used are kept first, then the newest)
@@ -37,9 +38,9 @@ QP_ITERATIONS = 500
 
 def simplex_qp(Q: np.ndarray, e: np.ndarray, start: np.ndarray | None = None) -> np.ndarray:
     """argmin over the unit simplex of 1/2 a'Qa + e'a (Q positive semi-definite), by SciPy's SLSQP from
-    `start`, on the problem scaled to unit size (about 1-10 ms for 5-40 cuts). HiGHS's QP solver
-    stopped short of the optimum on such problems (eigenvalues 1e3 to 1.5e6), and projected gradient
-    steps needed thousands of iterations for them."""
+    `start`, on the problem scaled to unit size (2-3 ms on average for up to 40 cuts). HiGHS's QP
+    solver stopped short of the optimum on such problems (eigenvalues 1e3 to 1.5e6), and projected
+    gradient steps (FISTA) took up to 0.3 s on them."""
     n = e.size
     scale = max(float(np.abs(Q).max(initial=0.0)), float(np.abs(e).max(initial=0.0)))
     if n == 1 or not scale > 0:
@@ -83,6 +84,7 @@ class ProximalBundle:
         return bundle
 
     def _add_cut(self, value: float, grad: list[np.ndarray], offset: list[np.ndarray]) -> None:
+        """The cut of the dual `value` and subgradient `grad` at the centre plus `offset`."""
         flat = [g.reshape(-1).astype(float) for g in grad]
         self.lin.append(value - sum(float(g @ d.reshape(-1)) for g, d in zip(flat, offset, strict=True)))
         for b, g in enumerate(flat):
