@@ -146,3 +146,20 @@ def test_forward_walk_matches_numpy_reference(data_dir, make) -> None:  # type: 
     # the modes are exercised, not all alike: capacity denies plugs, others' plugs deny more
     assert not np.array_equal(plans[0], plans[1]) and not np.array_equal(plans[2], plans[3])
     assert eng.simulate(capacity=True).decisions == []  # unrecorded unless asked
+
+
+def test_priced_drive_costs_sum_mu_over_each_arcs_steps(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """DC[e, k] = the unpriced cost plus mu[e, j] for every step j of the arc inside the horizon,
+    against a loop over arcs; the unpriced part is not changed by pricing."""
+    p = irish(40, seed=2)
+    eng = _engine(p, np.float32, seed=1)
+    mu = np.random.default_rng(3).random(eng.mu.shape)
+    base = eng.drive_costs(None).copy()
+    priced = eng.drive_costs(mu)
+    want = base.copy()
+    for e in range(eng.E):
+        for k in range(eng.H):
+            want[e, k] += mu[e, k: min(k + int(eng.tau[e]), eng.H)].sum()
+    np.testing.assert_allclose(priced, want, rtol=1e-12, atol=1e-9)
+    assert np.array_equal(eng.drive_costs(None), base)
+    assert (eng.tau > 1).any() and not np.array_equal(priced, base)

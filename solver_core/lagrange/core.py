@@ -155,6 +155,7 @@ class Engine:
         self.pi = [np.full(blk.G, self.w_wait) for blk in self.blocks]
         self._cars_of_block = [np.flatnonzero(self.block_of == b) for b in range(len(self.blocks))]
         self._real_drive_costs: np.ndarray | None = None
+        self._arc_ends: np.ndarray | None = None  # per (edge, step): the step the arc ends, capped at H
 
     # ------------------------------------------------------------------ setup
     def _first_steps(self) -> np.ndarray:
@@ -236,21 +237,30 @@ class Engine:
         computed once per engine (do not modify the returned array)."""
         if mu is None:
             if self._real_drive_costs is None:
-                self._real_drive_costs = self._drive_costs(None)
+                self._drive_costs(None)
+            assert self._real_drive_costs is not None
             return self._real_drive_costs
         return self._drive_costs(mu)
 
     def _drive_costs(self, mu: np.ndarray | None) -> np.ndarray:
+        """`drive_costs` computed: the unpriced part once per engine, mu summed over each arc's steps
+        inside the horizon by a cumulative sum (the local search prices its small engines anew for
+        every group it re-plans)."""
         H = self.H
-        k = np.arange(H)[None, :]
-        end = np.minimum(k + self.tau[:, None], H)
-        inside = end - k
-        over = self.tau[:, None] - inside
-        dc = self.vot * inside + self.du * over
-        if mu is not None:
-            cs = np.concatenate([np.zeros((self.E, 1)), np.cumsum(mu, axis=1)], axis=1)
-            dc = dc + np.take_along_axis(cs, end, axis=1) - cs[:, :H]
-        return dc
+        if self._arc_ends is None:
+            k = np.arange(H)[None, :]
+            end = np.minimum(k + self.tau[:, None], H)
+            inside = end - k
+            over = self.tau[:, None] - inside
+            self._arc_ends = end
+            self._real_drive_costs = self.vot * inside + self.du * over
+        base = self._real_drive_costs
+        assert base is not None
+        if mu is None:
+            return base.copy()
+        cs = np.zeros((self.E, H + 1))
+        np.cumsum(mu, axis=1, out=cs[:, 1:])
+        return base + np.take_along_axis(cs, self._arc_ends, axis=1) - cs[:, :H]
 
     def charge_prices(self) -> np.ndarray:
         """lam on the chargeable stations (rows of `st_ch`), shape (stations, H)."""
