@@ -354,3 +354,34 @@ def test_station_batches_improve_where_destination_batches_have_converged(data_d
     assert accepted > 0 and better.cost < conv.cost - 1e-6
     assert (eng.S_all[:, None] >= better.U).all()
     assert better.cost == pytest.approx(evaluate(eng, plan_rows(better), np.arange(eng.n_cars)).cost)
+
+
+def test_group_engines_kept_across_search_calls_give_the_same_plans(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """`improve(engines=...)`: the groups' own engines kept from one call are used again by the next
+    (the same objects, not rebuilt) and the plans are those of calls that build every engine anew."""
+    from solver_core.discretise import Discretisation
+    from solver_core.lagrange.core import Engine
+    from solver_core.lagrange.improve import evaluate, improve, plan_rows
+    from solver_core.solvers.common import split_cars
+    from solver_core.solvers.selfish import start_plans
+
+    p = irish(150, seed=3)
+    disc = Discretisation(p)
+    setups, _ = split_cars(disc)
+    _, selfish, _, _ = start_plans(disc, setups, {})
+    eng = Engine(disc, setups)
+    start = evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars))
+    far = float("inf")
+    engines: dict[tuple[int, ...], Engine] = {}
+    kept, _ = improve(eng, start, far, batch=8, max_sweeps=1, engines=engines)
+    first = dict(engines)
+    assert first  # the first call kept its groups' engines
+    kept, _ = improve(eng, kept, far, batch=8, max_sweeps=1, by_station=True, engines=engines)
+    kept, _ = improve(eng, kept, far, batch=8, max_sweeps=1, engines=engines)
+    assert any(engines.get(key) is sub for key, sub in first.items())  # used again, not rebuilt
+    fresh, _ = improve(eng, start, far, batch=8, max_sweeps=1)
+    fresh, _ = improve(eng, fresh, far, batch=8, max_sweeps=1, by_station=True)
+    fresh, _ = improve(eng, fresh, far, batch=8, max_sweeps=1)
+    assert kept.cost == fresh.cost
+    assert np.array_equal(plan_rows(kept), plan_rows(fresh))
+    assert kept.cost < start.cost

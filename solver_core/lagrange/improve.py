@@ -149,17 +149,25 @@ def _replan(eng: Engine, grp: _Group, others: SimResult, wait_price: float) -> n
 
 
 def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, batch: int = 1_000_000,
-            enough: Callable[[SimResult], bool] = never, by_station: bool = False) -> tuple[SimResult, int]:
+            enough: Callable[[SimResult], bool] = never, by_station: bool = False,
+            engines: dict[tuple[int, ...], Engine] | None = None) -> tuple[SimResult, int]:
     """Sweeps of group re-planning on `plan` until no group improves, `deadline` (no group is started
     that would end past it, judged by the last one's time), or `enough(plan)` (shown the current plan
     before each group) says stop; returns (plan, accepted re-plans). The groups are batches of one
-    destination group, or with `by_station` the cars at one station in `plan`."""
+    destination group, or with `by_station` the cars at one station in `plan`. `engines`: the
+    groups' own engines by their cars, kept from earlier calls and for later ones (up to
+    SUB_ENGINE_BYTES of value tensors in all; building one costs about 1.5 ms at 1000 Irish cars)."""
     rows = plan_rows(plan)
     cur = evaluate(eng, rows, np.arange(eng.n_cars))
     groups = _station_groups(eng, rows, batch) if by_station else _groups(eng, batch, cur.W)
+    if engines is None:
+        engines = {}
+    for grp in groups:
+        grp.sub = engines.get(tuple(grp.cars.tolist()))
     accepted = 0
     last = 0.0  # seconds the last group took
-    kept_bytes = 0  # value tensors of the groups' engines kept between sweeps
+    # value tensors of the groups' engines kept between sweeps and calls
+    kept_bytes = sum(sum(blk.V.nbytes for blk in sub.blocks) for sub in engines.values())
     for _ in range(max_sweeps):
         gained = False
         for grp in sorted(groups, key=lambda g: -float(cur.W[g.cars].sum())):
@@ -187,6 +195,7 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
                     grp.sub = None
                 else:
                     kept_bytes += held
+                    engines[tuple(grp.cars.tolist())] = grp.sub
             last = time.perf_counter() - started
         if not gained:
             break

@@ -466,14 +466,17 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
     where `last`, sweeps of station batches alternating with destination batches while they gain,
     then ruin and recreate with the time left. Returns (the plan's decision rows, group re-plans
     accepted, ruin-and-recreate moves accepted)."""
-    searched, n_acc = improve(eng, start, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=SEARCH_SWEEPS)
+    engines: dict[tuple[int, ...], Engine] = {}  # the groups' own engines, kept across the calls
+    searched, n_acc = improve(eng, start, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=SEARCH_SWEEPS,
+                              engines=engines)
     while last and not enough(searched) and time.perf_counter() < until:
         searched, gained = improve(eng, searched, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=1,
-                                   by_station=True)
+                                   by_station=True, engines=engines)
         n_acc += gained
         if gained == 0:
             break
-        searched, more = improve(eng, searched, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=1)
+        searched, more = improve(eng, searched, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=1,
+                                 engines=engines)
         n_acc += more
     n_lns = 0
     if last and not enough(searched) and time.perf_counter() < until:
