@@ -100,3 +100,15 @@ def test_bundle_reaches_the_maximum_of_a_piecewise_linear_function(seed: int) ->
             if stall >= 3:
                 theta, stall = 0.5 * theta, 0
     assert top < bundle.value
+
+
+def test_a_block_without_a_first_subgradient_gets_a_finite_step() -> None:
+    """A block whose first subgradient is zero gets the step length of both blocks together (rise over
+    their squared norm), not rise / 0, and later cuts in it move it by finite steps."""
+    g = [np.array([3.0, 4.0]), np.zeros(3)]
+    bundle = ProximalBundle.start([np.zeros(2), np.zeros(3)], 10.0, g, rise=5.0)
+    assert bundle.t[0] == pytest.approx(5.0 / 25.0) and bundle.t[1] == pytest.approx(5.0 / 25.0)
+    bundle.trial()
+    bundle.observe(9.0, [np.array([-3.0, -4.0]), np.array([1.0, 0.0, 0.0])])
+    step = bundle.trial()
+    assert all(np.isfinite(x).all() and np.abs(x).max() < 10.0 for x in step)

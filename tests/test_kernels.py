@@ -70,12 +70,15 @@ def test_kernel_matches_numpy_reference(data_dir, make, dtype) -> None:  # type:
     assert ref_waited is not None and got_waited is not None
     ref_w, got_w = ref_waited[1], got_waited[1]
     steps = np.arange(eng.H + 1)[:, None]
-    for rs, gs in zip(ref_w, got_w, strict=True):
+    for b, (rs, gs) in enumerate(zip(ref_w, got_w, strict=True)):
+        waited = int(eng.w0[eng._cars_of_block[b]].max(initial=0))  # the most any car had waited
         for s, (r, g) in enumerate(zip(rs, gs, strict=True)):
-            # slice s: s - 2 waits at least after the start (the most any car had waited is 2)
-            in_slice = steps >= np.minimum(eng.first_step + max(0, s - 2), eng.H)[None, :]
-            if s == 3:
-                assert in_slice.sum() < reachable.sum()  # the last slice skips more
+            # slice s: s - waited waits at least after the start
+            in_slice = steps >= np.minimum(eng.first_step + max(0, s - waited), eng.H)[None, :]
+            if s > waited:
+                assert in_slice.sum() < reachable.sum()  # these slices skip more
+                skipped = reachable & ~in_slice  # not computed: INF in fresh slices
+                assert not np.array_equal(r[skipped], g[skipped])
             np.testing.assert_array_equal(r[in_slice], g[in_slice])
         assert not np.array_equal(rs[0], rs[3])  # the slices differ: waiting is priced per slice
     # each car's value is read off the slice of the steps it has waited, and the same from two

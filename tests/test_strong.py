@@ -68,6 +68,17 @@ def test_spare_slice_memory_gives_the_iterations_of_fresh_memory(data_dir) -> No
         assert strong.spare_bytes() == 0
         assert run() == fresh
     assert strong._spare[0] is garbage
+    assert strong.spare_fits(eng, 5) and not strong.spare_fits(eng, 40)
+    small = np.full(10, -1.0, dtype=kept.dtype)  # too small: dropped, every slice fresh
+    strong._spare[0] = small
+    assert not strong.spare_fits(eng, 5)
+    assert run() == fresh
+    assert strong._spare[0] is not small and strong._spare[0].size >= kept.size
+    other = np.full(kept.size, -1.0, dtype=np.float64)  # another dtype: dropped as well
+    strong._spare[0] = other
+    assert not strong.spare_fits(eng, 5)
+    assert run() == fresh
+    assert strong._spare[0].dtype == kept.dtype
     strong.release_slices()
     assert strong._spare[0] is None
 
@@ -145,13 +156,12 @@ def test_both_methods_bound_the_same_relaxation_below_the_optimum(data_dir, make
     assert polyak.iterations == 60
     st = strong_prices(eng, center, time.perf_counter() + 30, lambda: start.cost, cap=eng.H, max_iterations=60)
     assert 1 <= st.iterations <= 60 and st.prices is not None  # the bundle stops once its model sees no rise
-    print(optimum, cg.lp_value, polyak.lower, st.lower, st.iterations)
     for run in (polyak, st):
         assert run.lower >= at_center  # the first iteration is at the centre
         assert run.lower <= cg.lp_value + 5 * VALUE_RTOL * abs(cg.lp_value)
     # the bundle's cutting-plane model climbs to the relaxation's best bound, Polyak steps not as far
-    assert st.lower >= polyak.lower
-    assert st.lower >= cg.lp_value - 3e-3 * abs(cg.lp_value)  # measured: 0.12 % below on tight_line
+    assert st.lower >= polyak.lower - 1e-6 * abs(polyak.lower)  # equal where both reach the best
+    assert st.lower >= cg.lp_value - 3e-3 * abs(cg.lp_value)  # measured: 0.21 % below on tight_line
     # the engine is left at the best prices: the bound there is the one returned
     assert waited_bound(eng, eng.H)[0] == pytest.approx(st.lower, rel=1e-9)
 

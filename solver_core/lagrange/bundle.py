@@ -3,7 +3,7 @@
 Polyak subgradient steps use only the last subgradient and zigzag; the dual's cutting-plane model
 (every evaluated bound and subgradient so far, each an upper linearisation of the concave dual)
 tells where it can still rise. Each trial point maximises that model less a proximal term around
-the best point found (the centre), one weight per price block (congestion, stations: their
+the best point found (the centre), one step length per price block (congestion, stations: their
 subgradients differ several-fold in size); it becomes the centre only if the dual rose by a share of
 what the model predicted (a serious step), else its cut refines the model (a null step). The step's
 quadratic programme over the cuts' weights (a simplex, a few dozen cuts) is solved by SciPy's SLSQP.
@@ -19,7 +19,7 @@ from scipy.optimize import minimize
 #: a trial point becomes the centre when the dual rose by at least this share of the model's prediction
 SERIOUS_SHARE = 0.1
 #: a serious step that reaches LONGER_SHARE of the prediction, or LONGER_RUN serious steps in a row
-#: (the weights were too short to reach what the model predicts), lengthen the proximal weights
+#: (the steps were too short to reach what the model predicts), lengthen the proximal step lengths t
 LONGER_SHARE = 0.8
 LONGER = 2.0
 LONGER_RUN = 3
@@ -62,7 +62,7 @@ class ProximalBundle:
 
     center: list[np.ndarray]  # best point: one price array per block
     value: float  # the dual at the centre
-    t: np.ndarray  # proximal weight per block
+    t: np.ndarray  # per block, the proximal step length (the proximal term is |x - centre|^2 / 2t)
     grads: list[list[np.ndarray]] = field(default_factory=list)  # [cut][block] flat subgradient
     lin: list[float] = field(default_factory=list)
     gram: list[np.ndarray] = field(default_factory=list)  # per block, cuts x cuts
@@ -71,13 +71,16 @@ class ProximalBundle:
     used: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the last step's cut weights
     serious: int = 0
     null: int = 0
-    run: int = 0  # serious steps in a row (> 0) or null steps in a row (< 0) since the weights last changed
+    run: int = 0  # serious steps in a row (> 0) or null steps in a row (< 0) since t last changed
 
     @classmethod
     def start(cls, point: list[np.ndarray], value: float, grad: list[np.ndarray], rise: float) -> ProximalBundle:
-        """A bundle of the first evaluation, with weights making its first step the Polyak step
+        """A bundle of the first evaluation, with step lengths making its first step the Polyak step
         towards a dual `rise` above it in each block (the block's share of the subgradient alone)."""
-        norms = np.array([max(float((g**2).sum()), 1e-12) for g in grad])
+        norms = np.array([float((g**2).sum()) for g in grad])
+        # a block whose first subgradient is zero gets the step length of all blocks together (not
+        # rise / 0: its later cuts would be scaled without bound)
+        norms = np.where(norms > 0, norms, max(float(norms.sum()), 1e-12))
         bundle = cls([p.copy() for p in point], value, rise / norms,
                      gram=[np.zeros((0, 0)) for _ in point])
         bundle._add_cut(value, grad, [np.zeros_like(p) for p in point])
@@ -126,15 +129,16 @@ class ProximalBundle:
         n = len(self.grads)
         if n <= MAX_CUTS:
             return
-        used = np.zeros(n, dtype=bool)
-        used[: self.used.size] = self.used > 1e-9
+        weights = np.zeros(n)
+        weights[: self.used.size] = self.used
+        used = weights > 1e-9
         used[-1] = True
         order = sorted(range(n), key=lambda i: (not used[i], -i))
         keep = np.array(sorted(order[:MAX_CUTS]))
         self.grads = [self.grads[i] for i in keep]
         self.lin = [self.lin[i] for i in keep]
         self.gram = [m[np.ix_(keep, keep)] for m in self.gram]
-        self.used = np.zeros(0)
+        self.used = weights[keep][:-1]  # the next QP starts from the last weights (the newest cut at 0)
 
     def trial(self) -> list[np.ndarray]:
         """The next point to evaluate: the centre plus the step maximising the model less the

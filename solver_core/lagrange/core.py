@@ -236,26 +236,26 @@ class Engine:
         edge past H at the terminal rate, plus mu on each step inside when given). Without mu it is
         computed once per engine (do not modify the returned array)."""
         if mu is None:
-            if self._real_drive_costs is None:
-                self._drive_costs(None)
-            assert self._real_drive_costs is not None
-            return self._real_drive_costs
+            return self._unpriced_drive_costs()
         return self._drive_costs(mu)
 
-    def _drive_costs(self, mu: np.ndarray | None) -> np.ndarray:
-        """`drive_costs` computed: the unpriced part once per engine, mu summed over each arc's steps
-        inside the horizon by a cumulative sum (the local search prices its small engines anew for
-        every group it re-plans)."""
-        H = self.H
-        if self._arc_ends is None:
-            k = np.arange(H)[None, :]
-            end = np.minimum(k + self.tau[:, None], H)
+    def _unpriced_drive_costs(self) -> np.ndarray:
+        """The unpriced drive costs and the arcs' end steps, computed on first use."""
+        if self._real_drive_costs is None or self._arc_ends is None:
+            k = np.arange(self.H)[None, :]
+            end = np.minimum(k + self.tau[:, None], self.H)
             inside = end - k
             over = self.tau[:, None] - inside
             self._arc_ends = end
             self._real_drive_costs = self.vot * inside + self.du * over
-        base = self._real_drive_costs
-        assert base is not None
+        return self._real_drive_costs
+
+    def _drive_costs(self, mu: np.ndarray | None) -> np.ndarray:
+        """`drive_costs` computed (a new array): the unpriced part once per engine, mu summed over each arc's steps
+        inside the horizon by a cumulative sum (the local search prices its small engines anew for
+        every group it re-plans)."""
+        H = self.H
+        base = self._unpriced_drive_costs()
         if mu is None:
             return base.copy()
         cs = np.zeros((self.E, H + 1))

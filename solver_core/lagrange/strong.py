@@ -39,8 +39,11 @@ STALL = 3
 
 #: The memory of the last solve's slices, kept for the next one in this process (the RHC loop's next
 #: tick): the first touch of fresh memory costs 1.2-1.5 s for 0.5 GB on this VM, filling touched
-#: memory again 0.1 s. At most WAITED_MAX_BYTES of `solvers/scalable.py` (the cap keeps the slices
-#: within it); a solve that finds it in use (another thread's) allocates its own.
+#: memory again 0.1 s (0.39 s for 276 MB in a solve's parent process, whose pages the search child
+#: shares copy-on-write, against 1.34 s fresh). The spare is at most WAITED_MAX_BYTES of
+#: `solvers/scalable.py` (the cap keeps the slices within it), held on top of whatever else a later
+#: solve allocates, until `release_slices`. A solve that finds it in use (another thread's) allocates
+#: its own. `release_slices` waits for the lock: not to be called from inside `strong_prices`.
 _spare: list[np.ndarray | None] = [None]
 _spare_lock = threading.Lock()
 
@@ -78,6 +81,14 @@ def spare_bytes() -> int:
     return 0 if flat is None or _spare_lock.locked() else int(flat.nbytes)
 
 
+def spare_fits(eng: Engine, cap: int) -> bool:
+    """Whether `slice_stacks(eng, cap)` started now would use the spare memory (it is all or nothing:
+    a spare too small or of another dtype is dropped and every slice allocated fresh)."""
+    flat = _spare[0]
+    need = sum((cap + 1) * blk.V.size for blk in eng.blocks)
+    return flat is not None and not _spare_lock.locked() and flat.dtype == eng.dtype and flat.size >= need
+
+
 def release_slices() -> None:
     """Free the spare slice memory (`slice_stacks`)."""
     with _spare_lock:
@@ -108,10 +119,10 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
                   on_bound: Callable[[float, tuple[np.ndarray, np.ndarray]], bool] | None = None,
                   method: str = "bundle") -> StrongResult:
     """Steps of a proximal bundle method (`lagrange.bundle`; with `method="polyak"` Polyak subgradient
-    steps) on (mu, lam) from `center`, the first towards `target()` (the best plan's cost; Polyak
-    steps read it at each step), with each car priced by the waited-steps DP up to `cap` waited steps, until
-    no iteration fits before `deadline` (judged by the last ones' time; none is started unless
-    `first_estimate`, the first with its tensors' allocation, fits).
+    steps) on (mu, lam) from `center`, the first towards `target()` (the best plan's cost, read at
+    each step; the bundle method uses only the first), with each car priced by the waited-steps DP
+    up to `cap` waited steps, until no iteration fits before `deadline` (judged by the last ones'
+    time; none is started unless `first_estimate`, the first with its tensors' allocation, fits).
     Leaves the engine's (mu, lam) at the best bound's prices when one was found (its value tensors are
     not those of any price: run `backward` before reading them). `on_plans` is shown each iteration's
     best responses (decision rows of every car), e.g. to collect them as columns; `on_bound` each

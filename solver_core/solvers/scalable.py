@@ -37,7 +37,7 @@ from solver_core.lagrange.assemble import car_paths
 from solver_core.lagrange.colgen import columns_of, master_of, waited_lower
 from solver_core.lagrange.core import K_CHARGE, K_DRIVE, K_WAIT, Engine, SimResult
 from solver_core.lagrange.improve import evaluate, improve, plan_rows
-from solver_core.lagrange.strong import spare_bytes, strong_prices
+from solver_core.lagrange.strong import spare_fits, strong_prices
 from solver_core.lagrange.waited import ruin_recreate
 from solver_core.plan import assemble_schedule
 from solver_core.problem import Problem
@@ -336,10 +336,9 @@ def _strong_cap(eng: Engine, dual: _Dual, window: float, plan: SimResult | None)
 
 def _strong_cost(eng: Engine, dual: _Dual, cap: int, *, fresh: bool = True) -> float:
     """Expected seconds of one stronger price iteration: the waited-steps DP (with, when `fresh`, the
-    allocation of the part of its cap + 1 tensors that the last solve's spare memory does not hold)
-    and the walks of every car (compiled, as a price iteration's)."""
-    tensor_bytes = max(1, sum(blk.V.nbytes for blk in eng.blocks))
-    allocated = max(0, cap + 1 - spare_bytes() // tensor_bytes) if fresh else 0
+    allocation of its cap + 1 tensors unless the last solve's spare memory holds them all) and the
+    walks of every car (compiled, as a price iteration's)."""
+    allocated = cap + 1 if fresh and not spare_fits(eng, cap) else 0
     return _waited_cost(eng, dual, allocated, cap) + max(0.0, dual.per_iter - dual.per_backward)
 
 
@@ -492,7 +491,9 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
     process runs the price iterations, each for the whole budget; `search_share` splits the budget
     between them otherwise. BLAS runs on one thread meanwhile: the two processes have a core each,
     and OpenBLAS's second thread, spinning against the other process, made the bundle step's small
-    QP 46 ms instead of 5.6 ms (Sioux Falls, 2000 cars)."""
+    QP 46 ms instead of 5.6 ms (Sioux Falls, 2000 cars). The limit is process-wide (OpenBLAS has
+    one setting): other threads' BLAS calls run on one thread too while a solve runs, and of two
+    overlapping solves in threads the first to end restores it under the second."""
     with threadpool_limits(limits=1, user_api="blas"):
         return _solve_scalable_state(problem, time_limit, warm_start, target_gap, max_iterations, search_share,
                                      parallel)
