@@ -28,10 +28,10 @@ sys.path.insert(0, str(ROOT))
 
 from solver_core.discretise import Discretisation  # noqa: E402
 from solver_core.lagrange.assemble import car_paths  # noqa: E402
-from solver_core.lagrange.core import INF, Engine  # noqa: E402
+from solver_core.lagrange.core import Engine  # noqa: E402
 from solver_core.lagrange.improve import evaluate, improve, plan_rows  # noqa: E402
 from solver_core.lagrange.kernels import warm_up  # noqa: E402
-from solver_core.lagrange.strong import best_responses  # noqa: E402
+from solver_core.lagrange.strong import best_responses, slice_stacks  # noqa: E402
 from solver_core.plan import assemble_schedule  # noqa: E402
 from solver_core.scenarios import SCENARIOS  # noqa: E402
 from solver_core.schedule import Status, TerminationCondition  # noqa: E402
@@ -71,14 +71,14 @@ def measure(network: str, n_cars: int, seed: int) -> dict[str, float]:
 
     out["price iteration"], _ = _timed(price_iteration)
     # its slice tensors allocated beforehand, as `strong_prices` does once per solve
-    stacks = [np.full((STRONG_CAP + 1, *blk.V.shape), INF, dtype=eng.dtype) for blk in eng.blocks]
+    with slice_stacks(eng, STRONG_CAP) as stacks:
 
-    def stronger_iteration() -> None:
-        eng.waited_values(STRONG_CAP, into=stacks)
-        eng.coupling_minima()
-        best_responses(eng, stacks)
+        def stronger_iteration() -> None:
+            eng.waited_values(STRONG_CAP, into=stacks)
+            eng.coupling_minima()
+            best_responses(eng, stacks)
 
-    out["stronger iteration"], _ = _timed(stronger_iteration)
+        out["stronger iteration"], _ = _timed(stronger_iteration)
     eng.backward()  # the engine's own tensors again for the parts below
     out["primal simulation"], _ = _timed(lambda: eng.simulate(capacity=True, record=True))
     out["search sweep"], (searched, _) = _timed(lambda: improve(eng, plan, time.perf_counter() + 1e9, max_sweeps=1,

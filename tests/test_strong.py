@@ -56,16 +56,16 @@ def test_spare_slice_memory_gives_the_iterations_of_fresh_memory(data_dir) -> No
         return out.history
 
     strong.release_slices()
-    assert strong.spare_bytes() == 0
+    assert not strong.spare_fits(eng, 5)
     fresh = run()
     kept = strong._spare[0]
-    assert kept is not None and strong.spare_bytes() == kept.nbytes
+    assert kept is not None and strong.spare_fits(eng, 5)
     garbage = np.full(kept.size + 1000, -1.0, dtype=kept.dtype)
     strong._spare[0] = garbage
     assert run() == fresh
     assert strong._spare[0] is garbage  # large enough: used again
     with strong._spare_lock:  # another thread's solve holds it
-        assert strong.spare_bytes() == 0
+        assert not strong.spare_fits(eng, 5)
         assert run() == fresh
     assert strong._spare[0] is garbage
     assert strong.spare_fits(eng, 5) and not strong.spare_fits(eng, 40)

@@ -236,11 +236,12 @@ class Engine:
         edge past H at the terminal rate, plus mu on each step inside when given). Without mu it is
         computed once per engine (do not modify the returned array)."""
         if mu is None:
-            return self._unpriced_drive_costs()
+            return self._unpriced_drive_costs()[0]
         return self._drive_costs(mu)
 
-    def _unpriced_drive_costs(self) -> np.ndarray:
-        """The unpriced drive costs and the arcs' end steps, computed on first use."""
+    def _unpriced_drive_costs(self) -> tuple[np.ndarray, np.ndarray]:
+        """The unpriced drive costs and, per (edge, step), the step the arc ends (capped at H),
+        computed on first use."""
         if self._real_drive_costs is None or self._arc_ends is None:
             k = np.arange(self.H)[None, :]
             end = np.minimum(k + self.tau[:, None], self.H)
@@ -248,19 +249,17 @@ class Engine:
             over = self.tau[:, None] - inside
             self._arc_ends = end
             self._real_drive_costs = self.vot * inside + self.du * over
-        return self._real_drive_costs
+        return self._real_drive_costs, self._arc_ends
 
-    def _drive_costs(self, mu: np.ndarray | None) -> np.ndarray:
-        """`drive_costs` computed (a new array): the unpriced part once per engine, mu summed over each arc's steps
-        inside the horizon by a cumulative sum (the local search prices its small engines anew for
-        every group it re-plans)."""
+    def _drive_costs(self, mu: np.ndarray) -> np.ndarray:
+        """`drive_costs` priced by `mu` (a new array): the unpriced part once per engine, mu summed over
+        each arc's steps inside the horizon by a cumulative sum (the local search prices its small
+        engines anew for every group it re-plans)."""
         H = self.H
-        base = self._unpriced_drive_costs()
-        if mu is None:
-            return base.copy()
+        base, ends = self._unpriced_drive_costs()
         cs = np.zeros((self.E, H + 1))
         np.cumsum(mu, axis=1, out=cs[:, 1:])
-        return base + np.take_along_axis(cs, self._arc_ends, axis=1) - cs[:, :H]
+        return base + np.take_along_axis(cs, ends, axis=1) - cs[:, :H]
 
     def charge_prices(self) -> np.ndarray:
         """lam on the chargeable stations (rows of `st_ch`), shape (stations, H)."""

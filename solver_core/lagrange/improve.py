@@ -79,7 +79,16 @@ def _wait_price(eng: Engine, waited: np.ndarray) -> float:
 @dataclass
 class _Group:
     cars: np.ndarray  # indices in the main engine
-    sub: Engine | None = None  # an engine over these cars only (built on first use)
+
+    @property
+    def key(self) -> tuple[int, ...]:
+        """The group's cars, as the key of its own engine among those kept (`improve`'s `engines`)."""
+        return tuple(self.cars.tolist())
+
+
+def _tensor_bytes(sub: Engine) -> int:
+    """Bytes of an engine's value tensors."""
+    return sum(blk.V.nbytes for blk in sub.blocks)
 
 
 def _groups(eng: Engine, batch: int, W: np.ndarray) -> list[_Group]:
@@ -133,18 +142,16 @@ def set_marginal_prices(eng: Engine, sub: Engine, others: SimResult) -> None:
         sub.lam[eng.S_all[:, None] <= others.U] = INF
 
 
-def _replan(eng: Engine, grp: _Group, others: SimResult, wait_price: float) -> np.ndarray:
-    """Decision rows (main car indices) of the group re-planned against the others' marginal costs."""
-    if grp.sub is None:
-        grp.sub = Engine(eng.disc, [eng.setups[c] for c in grp.cars])
-    sub = grp.sub
+def _replan(eng: Engine, sub: Engine, cars: np.ndarray, others: SimResult, wait_price: float) -> np.ndarray:
+    """Decision rows (main car indices) of `cars` re-planned by `sub`, their own engine, against the
+    others' marginal costs."""
     set_marginal_prices(eng, sub, others)
     for p in sub.pi:
         p[:] = wait_price
     sub.backward()
     res = sub.simulate(capacity=True, record=True, true_wait=True, used=others.U)
     rows = plan_rows(res)
-    rows[:, 0] = grp.cars[rows[:, 0]]
+    rows[:, 0] = cars[rows[:, 0]]
     return rows
 
 
@@ -162,25 +169,26 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
     groups = _station_groups(eng, rows, batch) if by_station else _groups(eng, batch, cur.W)
     if engines is None:
         engines = {}
-    for grp in groups:
-        grp.sub = engines.get(tuple(grp.cars.tolist()))
     accepted = 0
     last = 0.0  # seconds the last group took
     # value tensors of the groups' engines kept between sweeps and calls
-    kept_bytes = sum(sum(blk.V.nbytes for blk in sub.blocks) for sub in engines.values())
+    kept_bytes = sum(_tensor_bytes(sub) for sub in engines.values())
     for _ in range(max_sweeps):
         gained = False
         for grp in sorted(groups, key=lambda g: -float(cur.W[g.cars].sum())):
             started = time.perf_counter()
             if started + last > deadline or enough(cur):
                 return cur, accepted
-            fresh = grp.sub is None
+            sub = engines.get(grp.key)
+            fresh = sub is None
+            if sub is None:
+                sub = Engine(eng.disc, [eng.setups[c] for c in grp.cars])
             mine = np.isin(rows[:, 0], grp.cars)
             own = evaluate(eng, rows[mine], grp.cars)
             others = others_of(cur, own)
             w0 = eng.w0[grp.cars]
             for price in {_wait_price(eng, w0), _wait_price(eng, w0 + own.W[grp.cars])}:
-                new_rows = _replan(eng, grp, others, price)
+                new_rows = _replan(eng, sub, grp.cars, others, price)
                 cand = combined(eng, others, evaluate(eng, new_rows, grp.cars))
                 if cand.cost < cur.cost - 1e-9 * max(1.0, abs(cur.cost)):
                     rows = np.concatenate([rows[~mine], new_rows])
@@ -189,13 +197,9 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
                     accepted += 1
                     gained = True
                     break
-            if fresh and grp.sub is not None:  # kept for the next sweeps while the kept engines stay small
-                held = sum(blk.V.nbytes for blk in grp.sub.blocks)
-                if kept_bytes + held > SUB_ENGINE_BYTES:
-                    grp.sub = None
-                else:
-                    kept_bytes += held
-                    engines[tuple(grp.cars.tolist())] = grp.sub
+            if fresh and kept_bytes + _tensor_bytes(sub) <= SUB_ENGINE_BYTES:  # kept while the kept stay small
+                kept_bytes += _tensor_bytes(sub)
+                engines[grp.key] = sub
             last = time.perf_counter() - started
         if not gained:
             break

@@ -57,7 +57,7 @@ def slice_stacks(eng: Engine, cap: int) -> Iterator[list[np.ndarray]]:
     mine = _spare_lock.acquire(blocking=False)
     try:
         flat = _spare[0] if mine else None
-        if flat is None or flat.size < sum(sizes) or flat.dtype != eng.dtype:
+        if not _holds(flat, eng, cap):
             if mine:
                 _spare[0] = flat = None  # freed before the new one is allocated
             flat = np.empty(sum(sizes), dtype=eng.dtype)
@@ -75,18 +75,16 @@ def slice_stacks(eng: Engine, cap: int) -> Iterator[list[np.ndarray]]:
             _spare_lock.release()
 
 
-def spare_bytes() -> int:
-    """Bytes of spare slice memory a solve started now could use (0 while another thread holds it)."""
-    flat = _spare[0]
-    return 0 if flat is None or _spare_lock.locked() else int(flat.nbytes)
+def _holds(flat: np.ndarray | None, eng: Engine, cap: int) -> bool:
+    """Whether the memory `flat` can hold cap + 1 value tensors of every block of `eng`."""
+    return (flat is not None and flat.dtype == eng.dtype
+            and flat.size >= sum((cap + 1) * blk.V.size for blk in eng.blocks))
 
 
 def spare_fits(eng: Engine, cap: int) -> bool:
     """Whether `slice_stacks(eng, cap)` started now would use the spare memory (it is all or nothing:
     a spare too small or of another dtype is dropped and every slice allocated fresh)."""
-    flat = _spare[0]
-    need = sum((cap + 1) * blk.V.size for blk in eng.blocks)
-    return flat is not None and not _spare_lock.locked() and flat.dtype == eng.dtype and flat.size >= need
+    return not _spare_lock.locked() and _holds(_spare[0], eng, cap)
 
 
 def release_slices() -> None:
@@ -173,9 +171,6 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
         n_mu, n_lam = float((g_mu**2).sum()), float((g_lam**2).sum())
         if n_mu + n_lam <= 0:
             break  # the best responses are the copies' minimisers: this bound is the relaxation's best
-        # each block its own Polyak step: the congestion subgradient is several times the station one
-        # (Irish 1000 cars: |g_mu|^2 12-37k, |g_lam|^2 2.6-4.3k over 8 iterations), and one shared step left the
-        # station prices, which decide who waits, crawling
         gap = max(target() - lower, 1e-9)
         if method == "bundle":
             if bundle is None:
@@ -186,6 +181,9 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
             if bundle.predicted <= 1e-9 * max(1.0, abs(bundle.value)):
                 break  # the model sees no rise left: the centre is the relaxation's best bound
         else:
+            # each block its own Polyak step: the congestion subgradient is several times the station
+            # one (Irish 1000 cars: |g_mu|^2 12-37k, |g_lam|^2 2.6-4.3k over 8 iterations), and one
+            # shared step left the station prices, which decide who waits, crawling
             if n_mu > 0:
                 eng.mu = eng.mu + (theta * gap / n_mu) * g_mu
             if n_lam > 0:

@@ -8,9 +8,10 @@
    time-node-energy graph; cars sharing (vehicle, destination, arrival level) share one float32
    value tensor, computed by a backward DP over the time layers (a compiled kernel).
 2. Dual value = sum of best responses + copy sub-problem minima (less a float32 rounding margin): a
-   valid lower bound at any prices. Prices move by Polyak subgradient steps towards the best plan:
-   first with one waiting price per destination group, then, for most of the budget, on the stronger
-   relaxation where each car's waiting is priced per path (`solver_core.lagrange.strong`).
+   valid lower bound at any prices. Prices move by Polyak subgradient steps towards the best plan
+   with one waiting price per destination group, then, for most of the budget, by a proximal bundle
+   method on the stronger relaxation where each car's waiting is priced per path
+   (`solver_core.lagrange.strong`, `solver_core.lagrange.bundle`).
 3. Primal: capacity-aware forward simulations under the prices now and then, then a local search
    (`solver_core.lagrange.improve`) that re-plans small batches of cars against the others' real
    marginal costs and keeps only improvements; once it converges, ruin and recreate
@@ -372,8 +373,8 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     window = STRONG_SHARE * share
     waited_cost = _waited_cost(eng, dual, 1)
     cap = _strong_cap(eng, dual, window, best.sim)
-    strong_cost = _strong_cost(eng, dual, cap)
-    fits = STRONG_MIN_ITERATIONS * _strong_cost(eng, dual, cap, fresh=False) + strong_cost <= window
+    strong_cost, each = _strong_cost(eng, dual, cap), _strong_cost(eng, dual, cap, fresh=False)
+    fits = STRONG_MIN_ITERATIONS * each + strong_cost <= window
     mode = "strong" if cap >= 2 and fits else "waited" if waited_cost <= window else ""
     reserve = window if mode == "strong" else waited_cost if mode == "waited" else 0.0
     first_lower = dual.lower
@@ -386,7 +387,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         notes.append("no price iterations with waiting priced per path: " + (
             f"3 value tensors would take {3 * sum(blk.V.nbytes for blk in eng.blocks) / 1e9:.1f} GB"
             if cap < 2 else
-            f"{STRONG_MIN_ITERATIONS} of them (about {_strong_cost(eng, dual, cap, fresh=False):.2f} s each at "
+            f"{STRONG_MIN_ITERATIONS} of them (about {each:.2f} s each at "
             f"{cap} waited steps, {strong_cost:.2f} s the first) would not fit the {window:.2f} s window"))
     if not mode or _gap(best) <= target_gap or best.sim is None or dual.prices is None:
         return
@@ -410,9 +411,9 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
                            max_iterations=max(0, max_iterations - best.iterations), on_plans=collect,
                            on_bound=on_bound, method=STRONG_METHOD)
         best.iterations += st.iterations  # `max_iterations` counts the price iterations of both kinds
-        lower, prices = st.lower, st.prices
+        # (each better bound is already the best one where it beat it: `on_bound`)
         notes.append(f"price iterations with waiting priced per path (exact to {cap} waited steps): "
-                     f"{st.iterations}, bound {lower:.2f} (price iterations {dual.lower:.2f})")
+                     f"{st.iterations}, bound {st.lower:.2f} (price iterations {dual.lower:.2f})")
         if master is not None and st.iterations and _gap(best) > target_gap:
             chosen_rows = master.best_integer(dual_end - time.perf_counter())
             if chosen_rows is not None:
@@ -425,12 +426,11 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         eng.mu, eng.lam = center
         # overwrites the engine's tensors: the next price iteration recomputes them (no pending step)
         waited = waited_lower(eng, WAITED_BOUND_CAP, dual_end)
-        lower, prices = (-np.inf, None) if waited is None else (waited, center)
         notes.append("waiting priced per path at the best prices: " + (
             "abandoned (it would end past the deadline)" if waited is None
-            else f"bound {lower:.2f} (price iterations {dual.lower:.2f})"))
-    if prices is not None and lower > best.lower:
-        best.set_lower(lower, (prices[0].copy(), prices[1].copy(), [p.copy() for p in eng.pi]))
+            else f"bound {waited:.2f} (price iterations {dual.lower:.2f})"))
+        if waited is not None and waited > best.lower:
+            best.set_lower(waited, (center[0].copy(), center[1].copy(), [p.copy() for p in eng.pi]))
     # the price iterations go on from their best prices (the engine's value tensors are the DP's)
     eng.mu, eng.lam = dual.prices[0].copy(), dual.prices[1].copy()
     dual.pending = None
