@@ -3,6 +3,7 @@ time limit; a process can be killed, a thread cannot)."""
 
 from __future__ import annotations
 
+import mmap
 import multiprocessing as mp
 import os
 import pickle
@@ -120,6 +121,50 @@ class LatestValue:
         slot = max(done, key=lambda s: self._head[2 * s + 1])
         start = slot * self._max
         return pickle.loads(bytes(memoryview(self._data).cast("B")[start: start + self._head[2 * slot]]))
+
+
+class Feed:
+    """Values one process posts, in order, for a process forked after the feed was made to take as
+    they come (the price iterations' plans for the searching child). Anonymous shared memory, touched
+    only as it is written; a post past its capacity is dropped. One writer: the length of a post is
+    published after its bytes (x86 keeps stores in order), so a reader never sees a partial one."""
+
+    _HEAD = 16  # posts complete, bytes used (int64 each)
+
+    def __init__(self, max_bytes: int) -> None:
+        self._max = int(max_bytes)
+        self._mem = mmap.mmap(-1, self._HEAD + self._max)  # MAP_SHARED: the child sees the writes
+        self._head = memoryview(self._mem).cast("B")[: self._HEAD].cast("q")
+        self._taken = 0  # the reader's cursor (its own copy after the fork)
+        self._offset = self._HEAD
+
+    def post(self, value: Any) -> bool:
+        """Append `value` (pickled); False (and nothing appended) if it does not fit."""
+        payload = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+        used = self._head[1]
+        if used + 8 + len(payload) > self._max:
+            return False
+        start = self._HEAD + used
+        self._mem[start: start + 8] = len(payload).to_bytes(8, "little")
+        self._mem[start + 8: start + 8 + len(payload)] = payload
+        self._head[1] = used + 8 + len(payload)
+        self._head[0] = self._head[0] + 1
+        return True
+
+    def ready(self) -> bool:
+        """Whether a post has come that `take` has not returned yet."""
+        return self._head[0] > self._taken
+
+    def take(self) -> list[Any]:
+        """The values posted since the last `take`, oldest first."""
+        out = []
+        posted = self._head[0]
+        while self._taken < posted:
+            n = int.from_bytes(self._mem[self._offset: self._offset + 8], "little")
+            out.append(pickle.loads(self._mem[self._offset + 8: self._offset + 8 + n]))
+            self._offset += 8 + n
+            self._taken += 1
+        return out
 
 
 def call_with_deadline(fn: Callable[[], Any], seconds: float) -> Any:

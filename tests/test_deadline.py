@@ -1,4 +1,5 @@
-"""`LatestValue`: what a forked child posted survives its kill; a post cut short spoils nothing."""
+"""`LatestValue`: what a forked child posted survives its kill; a post cut short spoils nothing.
+`Feed`: what the parent posts after the fork reaches the child, in order, each value once."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from solver_core.deadline import DeadlineExceeded, Forked, LatestValue, can_fork
+from solver_core.deadline import DeadlineExceeded, Feed, Forked, LatestValue, can_fork
 
 
 def test_latest_post_wins_and_an_oversized_one_is_refused() -> None:
@@ -49,3 +50,37 @@ def test_what_a_killed_child_posted_reaches_the_parent() -> None:
     assert mp.active_children() == []
     got = latest.value()
     assert isinstance(got, np.ndarray) and (got == 2).all()
+
+
+def test_a_feed_returns_each_post_once_in_order_and_refuses_what_does_not_fit() -> None:
+    feed = Feed(1 << 12)
+    assert not feed.ready() and feed.take() == []
+    assert feed.post(np.arange(3)) and feed.post("two")
+    assert feed.ready()
+    first, second = feed.take()
+    assert np.array_equal(first, np.arange(3)) and second == "two"
+    assert not feed.ready() and feed.take() == []
+    assert not feed.post(np.zeros(1000))  # 8 kB pickled: beyond the capacity, nothing appended
+    assert feed.post({"three": 3})
+    assert feed.take() == [{"three": 3}]
+
+
+@pytest.mark.skipif(not can_fork(), reason="needs fork (Linux/macOS, EVSCHED_NO_FORK unset)")
+def test_what_the_parent_posts_after_the_fork_reaches_the_child() -> None:
+    """The child takes the posts as they come: one made before it started, three while it waits."""
+    feed = Feed(1 << 16)
+    feed.post(np.full(10, -1))
+
+    def work() -> list[int]:
+        got: list[int] = []
+        deadline = time.perf_counter() + 20
+        while len(got) < 4 and time.perf_counter() < deadline:
+            got += [int(x[0]) for x in feed.take()]
+            time.sleep(0.01)
+        return got
+
+    child = Forked(work)
+    for i in range(3):
+        time.sleep(0.05)
+        feed.post(np.full(10, i))
+    assert child.result(30) == [-1, 0, 1, 2]

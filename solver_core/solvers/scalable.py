@@ -32,12 +32,13 @@ from typing import Any
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from solver_core.deadline import DeadlineExceeded, Forked, LatestValue, can_fork
+from solver_core.deadline import DeadlineExceeded, Feed, Forked, LatestValue, can_fork
 from solver_core.discretise import Discretisation
 from solver_core.lagrange.assemble import car_paths
 from solver_core.lagrange.colgen import columns_of, master_of, waited_lower
 from solver_core.lagrange.core import K_CHARGE, K_DRIVE, K_WAIT, Engine, SimResult
 from solver_core.lagrange.improve import evaluate, improve, plan_rows
+from solver_core.lagrange.poolmip import MipSearch, PlanPool
 from solver_core.lagrange.strong import spare_fits, strong_prices
 from solver_core.lagrange.waited import ruin_recreate
 from solver_core.plan import assemble_schedule
@@ -55,7 +56,10 @@ SEARCH_BATCH = 8
 #: Sweeps of destination batches before the search alternates station batches and destination
 #: batches (Irish, 5 s at 1000 / 15 s at 2000 cars, seeds 1-2: plans of 41.13k / 39.44k / 93.18k /
 #: 90.00k with 3, against 41.24k / 39.64k / 94.61k / 91.39k with destination batches alone).
-SEARCH_SWEEPS = 3
+SEARCH_SWEEPS = 1
+#: The first round of MIPs over generated plans (`poolmip`) gets this share of the last sweeps' time;
+#: later ones run while they save more per second than the sweeps, as long as the sweeps took.
+MIP_TRIAL = 0.5
 #: Part of the price share given to price iterations on the relaxation with waiting priced per path
 #: (`lagrange.strong`); the first part goes to the price iterations with a shared waiting price,
 #: which are 5-25 times cheaper and reach the target alone on light loads (Irish 10 / 100 cars: 1.0
@@ -113,6 +117,8 @@ CHILD_MARGIN = 0.02
 CHILD_GRACE = 0.03
 #: The search child posts its best plan to shared memory at most once per this share of the budget.
 POST_EVERY = 0.05
+#: The stronger iterations' plans the searching child can be handed (posts past them are dropped).
+FEED_PLANS = 48
 
 
 @dataclass
@@ -363,13 +369,15 @@ def _warm_waited_bound(eng: Engine, best: _Best, dual: _Dual, deadline: float, t
 
 
 def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult, dual_end: float,
-                      share: float, target_gap: float, max_iterations: int, notes: list[str]) -> None:
+                      share: float, target_gap: float, max_iterations: int, notes: list[str],
+                      post: Callable[[np.ndarray], object] | None = None) -> None:
     """The price iterations until `dual_end` (`share` seconds of the budget are theirs), the last
     STRONG_SHARE of them given to price iterations on the relaxation with waiting priced per path
     where STRONG_MIN_ITERATIONS of those fit (up to MIP_MAX_CARS cars the last INTEGER_SHARE of that
     window chooses one of the plans they generated per car, a MIP), else to one waited-steps DP at the
     best prices where that fits (only its own time is taken from the price iterations), else to
-    nothing."""
+    nothing. `post` is shown the plans of every stronger price iteration (the search's MIPs choose
+    among them)."""
     window = STRONG_SHARE * share
     waited_cost = _waited_cost(eng, dual, 1)
     cap = _strong_cap(eng, dual, window, best.sim)
@@ -399,7 +407,12 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         center = (best.prices[0].copy(), best.prices[1].copy())
         master = master_of(eng, [plan_rows(best.sim), plan_rows(selfish)]) if eng.n_cars <= MIP_MAX_CARS else None
         integer_s = INTEGER_SHARE * (dual_end - time.perf_counter()) if master is not None else 0.0
-        collect = None if master is None else (lambda rows: master.add(columns_of(eng, rows, np.arange(eng.n_cars))))
+
+        def collect(rows: np.ndarray) -> None:
+            if master is not None:
+                master.add(columns_of(eng, rows, np.arange(eng.n_cars)))
+            if post is not None:
+                post(rows)
 
         def on_bound(lower: float, prices: tuple[np.ndarray, np.ndarray]) -> bool:
             """Publish a better bound at once (the search child's stop rule reads it); stop at the target."""
@@ -460,27 +473,50 @@ def _rows_bytes(eng: Engine) -> int:
 
 
 def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimResult], bool], *,
-            last: bool) -> tuple[np.ndarray, int, int]:
+            last: bool, plans: Callable[[], list[np.ndarray]] | None = None) -> tuple[np.ndarray, int, int, int]:
     """The local search from `start` until `until`: SEARCH_SWEEPS sweeps of destination batches, and
-    where `last`, sweeps of station batches alternating with destination batches while they gain,
-    then ruin and recreate with the time left. Returns (the plan's decision rows, group re-plans
-    accepted, ruin-and-recreate moves accepted)."""
+    where `last`, rounds of MIPs over the plans the price iterations generated (`plans()` returns
+    those that came since it was last called; `poolmip`), sweeps of station batches and of
+    destination batches while they gain, then ruin and recreate with the time left. The first sweeps
+    give way to the MIPs as soon as plans come. Returns (the plan's decision rows, group re-plans
+    accepted, MIP choices accepted, ruin-and-recreate moves accepted)."""
     engines: dict[tuple[int, ...], Engine] = {}  # the groups' own engines, kept across the calls
+    pool = PlanPool(eng)
+    mips = MipSearch(eng, pool)
+
+    def fed() -> int:
+        """Plans taken from `plans` into the pool: how many were new."""
+        return sum(pool.add(rows.astype(np.int64)) for rows in plans()) if plans is not None else 0
+
     searched, n_acc = improve(eng, start, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=SEARCH_SWEEPS,
                               engines=engines)
+    n_mip = 0
+    mip_rate = np.inf  # cost saved per second by the last MIP round (untried: tried once plans come)
     while last and not enough(searched) and time.perf_counter() < until:
-        searched, gained = improve(eng, searched, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=1,
-                                   by_station=True, engines=engines)
-        n_acc += gained
-        if gained == 0:
+        fresh = fed()
+        started, before = time.perf_counter(), searched.cost
+        entered = before
+        for by_station in (True, False):
+            searched, more = improve(eng, searched, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=1,
+                                     by_station=by_station, engines=engines)
+            n_acc += more
+        sweeps_s = time.perf_counter() - started
+        sweeps_rate = (before - searched.cost) / max(sweeps_s, 1e-9)
+        chosen = 0
+        if pool.size and mip_rate >= sweeps_rate and not enough(searched):
+            # the MIPs while they save more per second than the sweeps do, for as long as the sweeps took
+            # (the first round, untried, for MIP_TRIAL of that)
+            started, before = time.perf_counter(), searched.cost
+            window = sweeps_s * (MIP_TRIAL if np.isinf(mip_rate) else 1.0)
+            searched, chosen = mips.round(searched, min(until, started + window), enough)
+            n_mip += chosen
+            mip_rate = (before - searched.cost) / max(time.perf_counter() - started, 1e-9)
+        if searched.cost >= entered and fresh == 0:
             break
-        searched, more = improve(eng, searched, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=1,
-                                 engines=engines)
-        n_acc += more
     n_lns = 0
     if last and not enough(searched) and time.perf_counter() < until:
         searched, n_lns = ruin_recreate(eng, searched, until, seed=eng.n_cars, enough=enough)
-    return plan_rows(searched), n_acc, n_lns
+    return plan_rows(searched), n_acc, n_mip, n_lns
 
 
 def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_start: WarmStart | None = None,
@@ -546,20 +582,23 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         best.shared = mp.get_context("fork").Array("d", best.shared, lock=False)
         start, shared = best.sim, best.shared
         latest = LatestValue(_rows_bytes(eng))
+        feed = Feed(FEED_PLANS * _rows_bytes(eng) // 2)  # the stronger iterations' plans, as int32
         child = Forked(lambda: _search(eng, start, deadline - CHILD_MARGIN * remaining,
-                                       _enough(target_gap, shared, latest, POST_EVERY * remaining), last=True))
+                                       _enough(target_gap, shared, latest, POST_EVERY * remaining), last=True,
+                                       plans=feed.take))
         try:
             _bound_refinement(eng, best, dual, selfish, deadline, remaining, target_gap,
-                              max_iterations, notes)
+                              max_iterations, notes, post=lambda rows: feed.post(rows.astype(np.int32)))
             _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)
         except BaseException:
             child.close()  # not left running (it is not daemonic) when the price iterations fail
             raise
         try:
-            rows, accepted, lns_accepted = child.result(deadline - time.perf_counter() + CHILD_GRACE * remaining)
+            rows, accepted, mip_accepted, lns_accepted = child.result(
+                deadline - time.perf_counter() + CHILD_GRACE * remaining)
             _offer(best, evaluate(eng, rows, np.arange(eng.n_cars)))
         except (DeadlineExceeded, RuntimeError) as exc:
-            accepted = lns_accepted = 0
+            accepted = mip_accepted = lns_accepted = 0
             posted = latest.value()
             if posted is None:
                 notes.append(f"the local search's process gave no plan ({str(exc).splitlines()[0]}): "
@@ -573,23 +612,27 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
     else:
         # one process: a first share of the search before the prices (a good plan makes a good
         # Polyak target), the price iterations and the stronger bound, the rest of the search
-        def search(until: float, *, last: bool = False) -> tuple[int, int]:
-            if _gap(best) <= target_gap or best.sim is None:
-                return 0, 0
-            rows, n_acc, n_lns = _search(eng, best.sim, until, _enough(target_gap, best.shared), last=last)
-            _offer(best, evaluate(eng, rows, np.arange(eng.n_cars)))
-            return n_acc, n_lns
+        generated: list[np.ndarray] = []  # the stronger iterations' plans, for the search's MIPs
 
-        accepted, _ = search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
+        def search(until: float, *, last: bool = False) -> tuple[int, int, int]:
+            if _gap(best) <= target_gap or best.sim is None:
+                return 0, 0, 0
+            rows, n_acc, n_mip, n_lns = _search(eng, best.sim, until, _enough(target_gap, best.shared), last=last,
+                                                plans=lambda: [generated.pop(0) for _ in range(len(generated))])
+            _offer(best, evaluate(eng, rows, np.arange(eng.n_cars)))
+            return n_acc, n_mip, n_lns
+
+        accepted, _, _ = search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
         dual_end = deadline - (1.0 - FIRST_SEARCH_SHARE) * search_share * remaining
         _bound_refinement(eng, best, dual, selfish, dual_end, (1.0 - search_share) * remaining,
-                          target_gap, max_iterations, notes)
-        more, lns_accepted = search(deadline, last=True)
+                          target_gap, max_iterations, notes, post=lambda rows: generated.append(rows.copy()))
+        more, mip_accepted, lns_accepted = search(deadline, last=True)
         accepted += more
         _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)  # time the search left over
     gap = _gap(best)
     notes.append(f"plan {best.upper - selfish_cost:+.2f} vs the selfish plan (cheapest sense); local search "
-                 f"accepted {accepted} group re-plans, {lns_accepted} ruin-and-recreate moves")
+                 f"accepted {accepted} group re-plans, {mip_accepted} choices among generated plans, "
+                 f"{lns_accepted} ruin-and-recreate moves")
     assert best.sim is not None
     if best.prices is not None:  # hand on the prices of the best bound, not the last step's
         eng.mu, eng.lam, eng.pi = best.prices
