@@ -26,6 +26,10 @@ from solver_core.lagrange.core import K_CHARGE, K_WAIT, Engine, SimResult
 from solver_core.lagrange.improve import evaluate, never, others_of, plan_rows
 
 #: Cars in one neighbourhood: those at the station first, then those with a generated plan there.
+#: Tried: every station's cars in chunks of 16 by the step they come, each with up to 8 more that have
+#: a generated plan there then. A round from a fixed plan saved more that way (480 against 397 in
+#: 2.8 s), but inside the solve the plans came out worse (Irish 1000 cars, 15 s, seeds 1-3: 40591 /
+#: 39394 / 39977 against 40477 / 39273 / 39883, run alternately).
 MAX_CARS = 80
 #: Time limit of one neighbourhood's MIP (the best choice found by then is taken; most close in
 #: 0.02-0.3 s at 1000 Irish cars, a few hard ones would run on for seconds).

@@ -106,10 +106,13 @@ INTEGER_SHARE = 0.3
 FIRST_STEP = 1.0
 #: Capacity-aware primal simulations run every this many price iterations (the search does better).
 PRIMAL_EVERY = 4
-#: Seconds per car reserved for assembling the schedule after the search (measured 0.47 ms per car on
-#: the Irish network at 1000 and 4000 cars: timelines, routes, slots and the cost recount of
-#: `assemble_schedule`; the rest is margin for a slower or busier machine).
-FINISH_S_PER_CAR = 1.2e-3
+#: Seconds reserved for what follows the search: a fixed part and a part per car (measured on the
+#: Irish network, 5 s budgets: 0.42 s after the deadline at 460 cars, 0.45 s at 917, 1.08 s at 1833 in
+#: a 15 s budget: the search child's plan coming back, its paths, and `assemble_schedule`'s timelines,
+#: routes, slots and cost recount at 0.3-0.4 ms per car; the rest is margin for a slower or busier
+#: machine. 1.2 ms per car alone left 460 cars 0.13 s of margin, and a median of 5.02 s once).
+FINISH_S_FIXED = 0.2
+FINISH_S_PER_CAR = 1.0e-3
 #: With the search in a child process: it stops this share of the budget before the deadline (to
 #: send its plan back), and its plan is awaited up to this share after it; then the child is killed
 #: and the last plan it posted is taken (`POST_EVERY`), so an overrun costs at most this much wall time.
@@ -541,7 +544,7 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
     t0 = time.perf_counter()
     disc = Discretisation(problem)
     setups, unserved = split_cars(disc)
-    deadline = t0 + max(0.1, time_limit - FINISH_S_PER_CAR * len(setups))
+    deadline = t0 + max(0.1, time_limit - FINISH_S_FIXED - FINISH_S_PER_CAR * len(setups))
     notes = [f"Lagrangian decomposition over {len(setups)} cars, energy step {problem.energy_step_kwh} kWh"]
     if not setups:
         sched = assemble_schedule(disc, [], unserved, solver="scalable",
