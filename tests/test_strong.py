@@ -219,6 +219,18 @@ def test_cap_follows_the_longest_wait_the_window_and_the_memory(data_dir, monkey
                       + scalable._strong_cost(eng, dual, c) <= window)
     assert fits(cap) and not fits(cap + 1)
     assert scalable._strong_cap(eng, dual, 1e-6, None) == scalable.STRONG_MIN_CAP
+    # a window where that rule gives fewer than STRONG_PREFERRED_CAP steps: the preferred cap where
+    # STRONG_PREFERRED_ITERATIONS of its iterations fit, else that rule's cap
+    preferred = scalable.STRONG_PREFERRED_CAP
+    some = lambda n, c: (n * scalable._strong_cost(eng, dual, c, fresh=False)  # noqa: E731
+                         + scalable._strong_cost(eng, dual, c))
+    window = 0.5 * (some(scalable.STRONG_ITERATIONS, preferred) + some(scalable.STRONG_PREFERRED_ITERATIONS, preferred))
+    assert some(scalable.STRONG_ITERATIONS, preferred - 1) > window  # that rule alone: fewer steps
+    assert scalable._strong_cap(eng, dual, window, None) == preferred
+    window = 0.99 * some(scalable.STRONG_PREFERRED_ITERATIONS, preferred)
+    below = scalable._strong_cap(eng, dual, window, None)
+    assert scalable.STRONG_MIN_CAP <= below < preferred
+    assert some(scalable.STRONG_ITERATIONS, below) <= window or below == scalable.STRONG_MIN_CAP
     # memory for 3 tensors only: 2 waited steps whatever the time
     tensor = sum(blk.V.nbytes for blk in eng.blocks)
     monkeypatch.setattr(scalable, "WAITED_MAX_BYTES", 3.5 * tensor)
