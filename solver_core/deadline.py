@@ -126,45 +126,64 @@ class LatestValue:
 class Feed:
     """Values one process posts, in order, for a process forked after the feed was made to take as
     they come (the price iterations' plans for the searching child). Anonymous shared memory, touched
-    only as it is written; a post past its capacity is dropped. One writer: the length of a post is
-    published after its bytes (x86 keeps stores in order), so a reader never sees a partial one."""
+    only as it is written; a post past its capacity is dropped. The count of posts is published and
+    read under a lock (a memory barrier on every architecture), each post's bytes before it; a lock
+    held by a killed reader only makes a post wait LOCK_SECONDS and be dropped."""
 
     _HEAD = 16  # posts complete, bytes used (int64 each)
+    LOCK_SECONDS = 1.0
 
     def __init__(self, max_bytes: int) -> None:
         self._max = int(max_bytes)
         self._mem = mmap.mmap(-1, self._HEAD + self._max)  # MAP_SHARED: the child sees the writes
         self._head = memoryview(self._mem).cast("B")[: self._HEAD].cast("q")
+        self._lock = mp.get_context("fork").Lock()
         self._taken = 0  # the reader's cursor (its own copy after the fork)
         self._offset = self._HEAD
 
     def post(self, value: Any) -> bool:
         """Append `value` (pickled); False (and nothing appended) if it does not fit."""
         payload = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
-        used = self._head[1]
-        if used + 8 + len(payload) > self._max:
+        if not self._lock.acquire(timeout=self.LOCK_SECONDS):
             return False
-        start = self._HEAD + used
-        self._mem[start: start + 8] = len(payload).to_bytes(8, "little")
-        self._mem[start + 8: start + 8 + len(payload)] = payload
-        self._head[1] = used + 8 + len(payload)
-        self._head[0] = self._head[0] + 1
+        try:
+            used = self._head[1]
+            if used + 8 + len(payload) > self._max:
+                return False
+            start = self._HEAD + used
+            self._mem[start: start + 8] = len(payload).to_bytes(8, "little")
+            self._mem[start + 8: start + 8 + len(payload)] = payload
+            self._head[1] = used + 8 + len(payload)
+            self._head[0] = self._head[0] + 1
+        finally:
+            self._lock.release()
         return True
 
     def ready(self) -> bool:
-        """Whether a post has come that `take` has not returned yet."""
+        """Whether a post has come that `take` has not returned yet (a hint: read without the lock)."""
         return self._head[0] > self._taken
 
     def take(self) -> list[Any]:
         """The values posted since the last `take`, oldest first."""
+        if not self._lock.acquire(timeout=self.LOCK_SECONDS):
+            return []
+        try:
+            posted = self._head[0]
+        finally:
+            self._lock.release()
         out = []
-        posted = self._head[0]
-        while self._taken < posted:
+        while self._taken < posted:  # bytes written before the count, never written again
             n = int.from_bytes(self._mem[self._offset: self._offset + 8], "little")
             out.append(pickle.loads(self._mem[self._offset + 8: self._offset + 8 + n]))
             self._offset += 8 + n
             self._taken += 1
         return out
+
+    def close(self) -> None:
+        """Unmap the memory (in this process); the feed is unusable afterwards. Safe to call again."""
+        if not self._mem.closed:
+            self._head.release()
+            self._mem.close()
 
 
 def call_with_deadline(fn: Callable[[], Any], seconds: float) -> Any:

@@ -84,3 +84,44 @@ def test_what_the_parent_posts_after_the_fork_reaches_the_child() -> None:
         time.sleep(0.05)
         feed.post(np.full(10, i))
     assert child.result(30) == [-1, 0, 1, 2]
+
+
+@pytest.mark.skipif(not can_fork(), reason="needs fork (Linux/macOS, EVSCHED_NO_FORK unset)")
+def test_large_posts_reach_a_child_reading_meanwhile_whole() -> None:
+    """Plans of 0.5 MB posted back to back while the child takes them as fast as it can: each arrives
+    whole (its contents checked there), in order."""
+    feed = Feed(40 << 20)
+
+    def work() -> list[int]:
+        got: list[int] = []
+        deadline = time.perf_counter() + 30
+        while len(got) < 20 and time.perf_counter() < deadline:
+            for x in feed.take():
+                assert x.shape == (20_000, 6) and (x == x[0, 0]).all()
+                got.append(int(x[0, 0]))
+        return got
+
+    child = Forked(work)
+    for i in range(20):
+        assert feed.post(np.full((20_000, 6), i, dtype=np.int32))
+    assert child.result(60) == list(range(20))
+    feed.close()
+    feed.close()  # again: nothing happens
+
+
+@pytest.mark.skipif(not can_fork(), reason="needs fork (Linux/macOS, EVSCHED_NO_FORK unset)")
+def test_a_lock_left_by_a_killed_reader_drops_the_post_not_the_writer(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    monkeypatch.setattr(Feed, "LOCK_SECONDS", 0.2)
+    feed = Feed(1 << 12)
+
+    def hold() -> None:
+        feed._lock.acquire()
+        time.sleep(60)  # killed holding the lock
+
+    child = Forked(hold)
+    time.sleep(0.5)
+    child.close()
+    started = time.perf_counter()
+    assert not feed.post("late")
+    assert feed.take() == []
+    assert time.perf_counter() - started < 5

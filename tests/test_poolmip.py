@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from solver_core.check import check_schedule
+from solver_core.lagrange import poolmip
 from solver_core.lagrange.assemble import car_paths
 from solver_core.lagrange.colgen import columns_of
 from solver_core.lagrange.core import Engine
@@ -56,7 +57,7 @@ def test_the_mip_predicts_the_true_cost_of_its_choice() -> None:
     assert len(nodes) >= 2
     cheaper = 0
     for node in nodes:
-        cars = _neighbourhood(eng, rows, pool, node, 80)
+        cars = _neighbourhood(rows, pool, node, 80)
         choice = choose_plans(eng, cur, rows, cars, pool, time_limit=30)
         assert choice is not None and choice.optimal
         got = evaluate(eng, choice.rows, np.arange(eng.n_cars))
@@ -73,7 +74,7 @@ def test_the_mip_choice_is_the_best_combination() -> None:
     eng, rows, pool = _pooled(congested_sioux_falls())
     cur = evaluate(eng, rows, np.arange(eng.n_cars))
     node = station_order(eng, rows)[0]
-    cars = _neighbourhood(eng, rows, pool, node, 4)
+    cars = _neighbourhood(rows, pool, node, 4)
     assert cars.size == 4
     # each car's current plan and two of its pooled plans, the only ones the MIP may choose
     small = PlanPool(eng)
@@ -85,6 +86,7 @@ def test_the_mip_choice_is_the_best_combination() -> None:
         options.append(mine)
         for col in mine[1:]:
             small.add(col.rows)
+    assert all(len(mine) == 3 for mine in options)  # 81 combinations
     others = rows[~np.isin(rows[:, 0], cars)]
     best, infeasible = np.inf, 0
     for combo in itertools.product(*options):
@@ -100,23 +102,29 @@ def test_the_mip_choice_is_the_best_combination() -> None:
     assert evaluate(eng, choice.rows, np.arange(eng.n_cars)).cost == pytest.approx(best, rel=1e-9)
 
 
-def test_the_search_lowers_the_cost_and_its_plan_passes_the_checker() -> None:
+def test_the_search_lowers_the_cost_and_its_plan_passes_the_checker(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """Rounds of the station MIPs from the selfish plan: each round's plan is no dearer than the last,
-    the first is cheaper, a round with nothing new gains nothing (its neighbourhoods are skipped),
-    and the final plan, assembled as a schedule, passes the plan checker at the evaluated cost."""
+    the first is cheaper; once a round gains nothing, the next solves no MIP (its neighbourhoods,
+    proved and unchanged, are skipped); the final plan, assembled as a schedule, passes the plan
+    checker at the evaluated cost."""
     p = congested_sioux_falls()
     eng, rows, pool = _pooled(p)
     plan = evaluate(eng, rows, np.arange(eng.n_cars))
     search = MipSearch(eng, pool)
     costs = [plan.cost]
-    for _ in range(4):
-        plan, _ = search.round(plan, time.perf_counter() + 60)
+    accepted = 1
+    for _ in range(20):
+        plan, accepted = search.round(plan, time.perf_counter() + 60)
         costs.append(plan.cost)
+        if accepted == 0:
+            break
+    assert accepted == 0
     assert costs[1] < costs[0] - 1e-6
     assert all(b <= a + 1e-9 for a, b in itertools.pairwise(costs))
-    plan, accepted = search.round(plan, time.perf_counter() + 60)
-    if costs[-1] == costs[-2]:
-        assert accepted == 0
+    solved = []
+    monkeypatch.setattr(poolmip, "choose_plans", lambda *a, **k: solved.append(1))
+    again, _ = search.round(plan, time.perf_counter() + 60)
+    assert solved == [] and again.cost == plan.cost
     _, unserved = split_cars(eng.disc)
     sched = assemble_schedule(eng.disc, car_paths(eng, plan), unserved, solver="test",
                               status=Status(TerminationCondition.FEASIBLE, "MIP search"), objective=None,
@@ -125,23 +133,26 @@ def test_the_search_lowers_the_cost_and_its_plan_passes_the_checker() -> None:
     assert sched.objective == pytest.approx(plan.cost, rel=1e-9)
 
 
-def test_the_solvers_search_takes_the_generated_plans_as_they_come() -> None:
-    """`scalable._search` handed the stronger iterations' plans (as the price iterations post them)
-    runs the MIPs over them: some choices are accepted, the plan is no dearer than its start and
-    passes the plan checker; without plans it runs none."""
+def test_the_solvers_search_takes_the_generated_plans_as_they_come(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """`scalable._search` handed the stronger iterations' plans one at a time (as the price iterations
+    post them, `ready` saying one is waiting) runs the MIPs over them: some choices are accepted, the
+    plan is no dearer than its start and passes the plan checker; without plans it runs none."""
+    monkeypatch.setattr(scalable, "ruin_recreate", lambda eng, plan, *a, **k: (plan, 0))  # not timed here
     p = congested_sioux_falls()
     eng, rows, generated = _generated(p)
     start = evaluate(eng, rows, np.arange(eng.n_cars))
     handed = generated[:]
+    taken = []
 
     def plans() -> list[np.ndarray]:
-        out = handed[:]
-        handed.clear()
+        out = handed[:1]
+        del handed[:1]
+        taken.extend(out)
         return out
 
     found, _, chosen, _ = scalable._search(eng, start, time.perf_counter() + 60, lambda plan: False, last=True,
-                                           plans=plans)
-    assert chosen > 0
+                                           plans=plans, ready=lambda: bool(handed))
+    assert chosen > 0 and len(taken) >= 2
     plan = evaluate(eng, found, np.arange(eng.n_cars))
     assert plan.cost <= start.cost
     _, unserved = split_cars(eng.disc)

@@ -95,6 +95,8 @@ def choose_plans(eng: Engine, cur: SimResult, rows: np.ndarray, cars: np.ndarray
     whose cost and counts are `cur`) and its plans in `pool`, the other cars' plans fixed; None if
     HiGHS found no solution in `time_limit` (it starts from the current choice, so it always has one
     unless the limit ends it first)."""
+    if cars.size == 0:
+        return None
     H = eng.H
     mine = np.isin(rows[:, 0], cars)
     own_rows = rows[mine]
@@ -126,7 +128,8 @@ def choose_plans(eng: Engine, cur: SimResult, rows: np.ndarray, cars: np.ndarray
     ind = [np.concatenate([[owner[j]], m + e_of[j], m + ne + s_of[j]]) for j in range(nx)]
     val = [np.concatenate([[1.0], cols[j].edge_counts, np.ones(s_of[j].size)]) for j in range(nx)]
     starts = np.cumsum([0] + [x.size for x in ind[:-1]]).astype(np.int32)
-    h.addCols(nx, np.array([col.cost for col in cols]), np.zeros(nx), np.ones(nx), int(sum(x.size for x in ind)),
+    plan_costs = np.array([col.cost for col in cols])
+    h.addCols(nx, plan_costs, np.zeros(nx), np.ones(nx), int(sum(x.size for x in ind)),
               starts, np.concatenate(ind).astype(np.int32), np.concatenate(val))
     h.changeColsIntegrality(nx, np.arange(nx, dtype=np.int32), np.full(nx, highspy.HighsVarType.kInteger))
     # congestion: unit segments above the others' counts, the j-th at w(2(o+j)-1)
@@ -134,9 +137,10 @@ def choose_plans(eng: Engine, cur: SimResult, rows: np.ndarray, cars: np.ndarray
     n_seg = np.ceil(most).astype(np.int64)
     seg_cell = np.repeat(np.arange(ne), n_seg)
     seg_j = np.arange(seg_cell.size) - np.repeat(np.cumsum(n_seg) - n_seg, n_seg) + 1
-    ns_ = seg_cell.size
-    h.addCols(ns_, eng.w_cong * (2.0 * (o_e[seg_cell] + seg_j) - 1.0), np.zeros(ns_), np.ones(ns_), ns_,
-              np.arange(ns_, dtype=np.int32), (m + seg_cell).astype(np.int32), -np.ones(ns_))
+    n_seg_cols = seg_cell.size
+    seg_costs = eng.w_cong * (2.0 * (o_e[seg_cell] + seg_j) - 1.0)
+    h.addCols(n_seg_cols, seg_costs, np.zeros(n_seg_cols), np.ones(n_seg_cols), n_seg_cols,
+              np.arange(n_seg_cols, dtype=np.int32), (m + seg_cell).astype(np.int32), -np.ones(n_seg_cols))
     # stations: the plugs below the target rho*S at -C each, the rest up to the chargers at +C
     o_s = others.U.ravel()[s_cells].astype(float)
     chargers = np.repeat(eng.S_all.astype(float), H)[s_cells]
@@ -166,11 +170,12 @@ def choose_plans(eng: Engine, cur: SimResult, rows: np.ndarray, cars: np.ndarray
     chosen = np.flatnonzero(value[:nx] > 0.5)
     new_rows = np.concatenate([rows[~mine]] + [cols[j].rows for j in chosen.tolist()])
     # the solution's own cost: HiGHS's reported objective can differ from it (by 0.3 on a test case)
-    predicted = float(np.asarray(h.getLp().col_cost_) @ value) + eng.aggregate_cost(others)
+    costs = np.concatenate([plan_costs, seg_costs, np.full(ns, -eng.C), np.full(ns, eng.C)])
+    predicted = float(costs @ value) + eng.aggregate_cost(others)
     return Choice(new_rows, predicted, h.getModelStatus() == highspy.HighsModelStatus.kOptimal)
 
 
-def _neighbourhood(eng: Engine, rows: np.ndarray, pool: PlanPool, node: int, max_cars: int) -> np.ndarray:
+def _neighbourhood(rows: np.ndarray, pool: PlanPool, node: int, max_cars: int) -> np.ndarray:
     """Cars charging or waiting at station `node` in `rows`, then cars with a pooled plan charging
     there, at most `max_cars` (sorted)."""
     here = np.isin(rows[:, 2], (K_CHARGE, K_WAIT)) & (rows[:, 4] == node)
@@ -199,15 +204,19 @@ class MipSearch:
     fruitless: dict[int, bytes] = field(default_factory=dict)  # station -> signature when tried
 
     def _signature(self, rows: np.ndarray, cars: np.ndarray) -> bytes:
+        """The neighbourhood's cars, their pools' versions and their plans (rows in a canonical order:
+        re-plans move rows, not only change them)."""
         mine = rows[np.isin(rows[:, 0], cars)]
+        mine = mine[np.lexsort((mine[:, 2], mine[:, 1], mine[:, 0]))]
         return cars.tobytes() + self.pool.version[cars].tobytes() + np.ascontiguousarray(mine).tobytes()
 
     def round(self, plan: SimResult, deadline: float,
               enough: Callable[[SimResult], bool] = never) -> tuple[SimResult, int]:
         """One pass over the stations, busiest first, until `deadline` (no MIP is started that would
-        end past it, judged by the last one's time; none runs past it) or `enough(plan)`; returns
-        (plan, accepted choices). A choice is taken only if the true aggregate cost falls and every
-        station stays within capacity."""
+        end past it, judged by the last one's time, and its HiGHS time limit ends there, at least
+        0.01 s) or `enough(plan)`; returns (plan, accepted choices). A choice is taken only if the true
+        aggregate cost falls and every station stays within capacity; a neighbourhood is skipped
+        until it changes only once HiGHS proved its current choice the best."""
         eng = self.eng
         rows = plan_rows(plan)
         cur = evaluate(eng, rows, np.arange(eng.n_cars))
@@ -217,21 +226,21 @@ class MipSearch:
             started = time.perf_counter()
             if started + last > deadline or enough(cur):
                 break
-            cars = _neighbourhood(eng, rows, self.pool, node, self.max_cars)
+            cars = _neighbourhood(rows, self.pool, node, self.max_cars)
             sig = self._signature(rows, cars)
             if self.fruitless.get(node) == sig:
                 continue
             choice = choose_plans(eng, cur, rows, cars, self.pool, min(self.mip_seconds, deadline - started))
             last = time.perf_counter() - started
-            if choice is not None:
-                cand = evaluate(eng, choice.rows, np.arange(eng.n_cars))
-                if (cand.cost < cur.cost - 1e-9 * max(1.0, abs(cur.cost))
-                        and (cand.U - eng.S_all[:, None]).max(initial=0) <= 0):
-                    rows = choice.rows
-                    cand.decisions = [tuple(rows.T.copy())]
-                    cur = cand
-                    accepted += 1
-                    self.fruitless.pop(node, None)
-                    continue
-            self.fruitless[node] = sig
+            if choice is None:
+                continue
+            cand = evaluate(eng, choice.rows, np.arange(eng.n_cars))
+            if (cand.cost < cur.cost - 1e-9 * max(1.0, abs(cur.cost))
+                    and (cand.U - eng.S_all[:, None]).max(initial=0) <= 0):
+                rows = choice.rows
+                cur = cand
+                accepted += 1
+                self.fruitless.pop(node, None)
+            elif choice.optimal:
+                self.fruitless[node] = sig
         return cur, accepted

@@ -14,7 +14,9 @@
    (`solver_core.lagrange.strong`, `solver_core.lagrange.bundle`).
 3. Primal: capacity-aware forward simulations under the prices now and then, then a local search
    (`solver_core.lagrange.improve`) that re-plans small batches of cars against the others' real
-   marginal costs and keeps only improvements; once it converges, ruin and recreate
+   marginal costs and keeps only improvements, with rounds of small MIPs choosing among the plans
+   the stronger price iterations generate, one station's cars at a time
+   (`solver_core.lagrange.poolmip`), while those save more per second; once it converges, ruin and recreate
    (`solver_core.lagrange.waited`) with waiting priced per path until the budget ends. Every plan
    respects capacity; the best is kept. Where fork is available the search runs in a child process
    (the second core) for the whole budget while this process moves the prices.
@@ -54,12 +56,18 @@ FIRST_SEARCH_SHARE = 0.5
 #: Cars re-planned together by the local search (smaller: better plans, more passes).
 SEARCH_BATCH = 8
 #: Sweeps of destination batches before the search alternates station batches and destination
-#: batches (Irish, 5 s at 1000 / 15 s at 2000 cars, seeds 1-2: plans of 41.13k / 39.44k / 93.18k /
-#: 90.00k with 3, against 41.24k / 39.64k / 94.61k / 91.39k with destination batches alone).
+#: batches. Three were better than destination batches alone (Irish, 5 s at 1000 / 15 s at 2000 cars,
+#: seeds 1-2: 41.13k / 39.44k / 93.18k / 90.00k against 41.24k / 39.64k / 94.61k / 91.39k); one lets
+#: the station sweeps start sooner, which save more per second (a station sweep 650-1000 a second at
+#: 1000 Irish cars, the second and third destination sweeps far less): with it and the MIP rounds,
+#: run alternately with three and none, plans 41016-41110 / 40284-40285 / 40806-40865 against
+#: 41520-41551 / 40057 / 41713 (seeds 1-3, twice each).
 SEARCH_SWEEPS = 1
 #: The first round of MIPs over generated plans (`poolmip`) gets this share of the last sweeps' time;
 #: later ones run while they save more per second than the sweeps, as long as the sweeps took.
 MIP_TRIAL = 0.5
+#: A pool this many times as large as at the last round of MIPs is tried anew (plans came since).
+MIP_RETRY_GROWTH = 2.0
 #: Part of the price share given to price iterations on the relaxation with waiting priced per path
 #: (`lagrange.strong`); the first part goes to the price iterations with a shared waiting price,
 #: which are 5-25 times cheaper and reach the target alone on light loads (Irish 10 / 100 cars: 1.0
@@ -117,7 +125,8 @@ PRIMAL_EVERY = 4
 #: Irish network, 5 s budgets: 0.42 s after the deadline at 460 cars, 0.45 s at 917, 1.08 s at 1833 in
 #: a 15 s budget: the search child's plan coming back, its paths, and `assemble_schedule`'s timelines,
 #: routes, slots and cost recount at 0.3-0.4 ms per car; the rest is margin for a slower or busier
-#: machine. 1.2 ms per car alone left 460 cars 0.13 s of margin, and a median of 5.02 s once).
+#: machine. 1.2 ms per car alone left 460 cars 0.13 s of margin, and a median of 5.02 s once). The
+#: fixed part is kept in one process too, and on short budgets it is a large share: 20 % of 1 s.
 FINISH_S_FIXED = 0.2
 FINISH_S_PER_CAR = 1.0e-3
 #: With the search in a child process: it stops this share of the budget before the deadline (to
@@ -127,7 +136,9 @@ CHILD_MARGIN = 0.02
 CHILD_GRACE = 0.03
 #: The search child posts its best plan to shared memory at most once per this share of the budget.
 POST_EVERY = 0.05
-#: The stronger iterations' plans the searching child can be handed (posts past them are dropped).
+#: Room in the searching child's feed, in plans of the largest size a plan can have (each car
+#: deciding at every step, as int32); real plans are a fraction of that, and what does not fit is
+#: dropped (with a note).
 FEED_PLANS = 48
 
 
@@ -341,7 +352,8 @@ def _strong_cap(eng: Engine, dual: _Dual, window: float, plan: SimResult | None)
     """Waited steps the stronger price iterations track: the most, up to STRONG_MAX_CAP and to 4 more
     than any car waits in `plan` (the incumbent), with which STRONG_ITERATIONS of them and the first
     touch of their cap + 1 value tensors fit in `window`, but not below STRONG_MIN_CAP for time, nor
-    below STRONG_PREFERRED_CAP where STRONG_PREFERRED_ITERATIONS of those fit; fewer
+    below STRONG_PREFERRED_CAP (or that first bound, if lower) where STRONG_PREFERRED_ITERATIONS of
+    those fit; fewer
     (below 2: none) only where the tensors would pass WAITED_MAX_BYTES."""
     tensor_bytes = max(1, sum(blk.V.nbytes for blk in eng.blocks))
     longest = STRONG_MAX_CAP if plan is None else int((eng.w0 + plan.W).max(initial=0)) + 4
@@ -489,49 +501,67 @@ def _rows_bytes(eng: Engine) -> int:
 
 
 def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimResult], bool], *,
-            last: bool, plans: Callable[[], list[np.ndarray]] | None = None) -> tuple[np.ndarray, int, int, int]:
+            last: bool, plans: Callable[[], list[np.ndarray]] | None = None,
+            ready: Callable[[], bool] | None = None) -> tuple[np.ndarray, int, int, int]:
     """The local search from `start` until `until`: SEARCH_SWEEPS sweeps of destination batches, and
-    where `last`, rounds of MIPs over the plans the price iterations generated (`plans()` returns
-    those that came since it was last called; `poolmip`), sweeps of station batches and of
-    destination batches while they gain, then ruin and recreate with the time left. The first sweeps
-    give way to the MIPs as soon as plans come. Returns (the plan's decision rows, group re-plans
-    accepted, MIP choices accepted, ruin-and-recreate moves accepted)."""
+    where `last`, sweeps of station batches and of destination batches while they gain, with rounds
+    of MIPs over the plans the stronger price iterations generated (`poolmip`; `plans()` returns those
+    that came since it was last called, `ready()` says whether some have) while those save more per
+    second than the sweeps, then ruin and recreate with the time left, which gives way to a round of
+    MIPs whenever plans come. Returns (the plan's decision rows, group re-plans accepted, MIP choices
+    accepted, ruin-and-recreate moves accepted)."""
     engines: dict[tuple[int, ...], Engine] = {}  # the groups' own engines, kept across the calls
     pool = PlanPool(eng)
     mips = MipSearch(eng, pool)
+    n_mip = 0
 
     def fed() -> int:
         """Plans taken from `plans` into the pool: how many were new."""
         return sum(pool.add(rows.astype(np.int64)) for rows in plans()) if plans is not None else 0
 
+    def mip_round(plan: SimResult, window: float) -> tuple[SimResult, float]:
+        """A round of MIPs for at most `window` seconds (at least one MIP's time limit): the plan and
+        the cost it saved per second."""
+        nonlocal n_mip
+        started = time.perf_counter()
+        found, chosen = mips.round(plan, min(until, started + max(window, mips.mip_seconds)), enough)
+        n_mip += chosen
+        return found, (plan.cost - found.cost) / max(time.perf_counter() - started, 1e-9)
+
     searched, n_acc = improve(eng, start, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=SEARCH_SWEEPS,
                               engines=engines)
-    n_mip = 0
-    mip_rate = np.inf  # cost saved per second by the last MIP round (untried: tried once plans come)
+    mip_rate = 0.0  # cost saved per second by the last MIP round
+    tried_at = 0  # the pool's size at the last round (0: untried; a pool half as large again is tried anew)
     while last and not enough(searched) and time.perf_counter() < until:
         fresh = fed()
-        started, before = time.perf_counter(), searched.cost
-        entered = before
+        started, entered = time.perf_counter(), searched.cost
         for by_station in (True, False):
             searched, more = improve(eng, searched, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=1,
                                      by_station=by_station, engines=engines)
             n_acc += more
         sweeps_s = time.perf_counter() - started
-        sweeps_rate = (before - searched.cost) / max(sweeps_s, 1e-9)
-        chosen = 0
-        if pool.size and mip_rate >= sweeps_rate and not enough(searched):
-            # the MIPs while they save more per second than the sweeps do, for as long as the sweeps took
-            # (the first round, untried, for MIP_TRIAL of that)
-            started, before = time.perf_counter(), searched.cost
-            window = sweeps_s * (MIP_TRIAL if np.isinf(mip_rate) else 1.0)
-            searched, chosen = mips.round(searched, min(until, started + window), enough)
-            n_mip += chosen
-            mip_rate = (before - searched.cost) / max(time.perf_counter() - started, 1e-9)
+        sweeps_rate = (entered - searched.cost) / max(sweeps_s, 1e-9)
+        trial = pool.size > 0 and pool.size >= MIP_RETRY_GROWTH * tried_at
+        if pool.size and (trial or mip_rate >= sweeps_rate) and not enough(searched):
+            # for as long as the sweeps took (a trial: MIP_TRIAL of that)
+            tried_at = pool.size if trial else tried_at
+            searched, mip_rate = mip_round(searched, sweeps_s * (MIP_TRIAL if trial else 1.0))
         if searched.cost >= entered and fresh == 0:
             break
     n_lns = 0
-    if last and not enough(searched) and time.perf_counter() < until:
-        searched, n_lns = ruin_recreate(eng, searched, until, seed=eng.n_cars, enough=enough)
+    if not last:
+        return plan_rows(searched), n_acc, n_mip, n_lns
+    pending = ready if ready is not None else (lambda: False)
+    moves = 0
+    while not enough(searched) and time.perf_counter() < until:
+        # ruin and recreate until plans come, then a round of MIPs over them
+        searched, gained = ruin_recreate(eng, searched, until, seed=eng.n_cars + moves,
+                                         enough=lambda plan: enough(plan) or pending())
+        n_lns += gained
+        moves += 1
+        if not pending() or not fed():
+            break
+        searched, _ = mip_round(searched, until - time.perf_counter())
     return plan_rows(searched), n_acc, n_mip, n_lns
 
 
@@ -601,14 +631,23 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         feed = Feed(FEED_PLANS * _rows_bytes(eng) // 2)  # the stronger iterations' plans, as int32
         child = Forked(lambda: _search(eng, start, deadline - CHILD_MARGIN * remaining,
                                        _enough(target_gap, shared, latest, POST_EVERY * remaining), last=True,
-                                       plans=feed.take))
+                                       plans=feed.take, ready=feed.ready))
+        dropped = 0  # plans the feed had no room for
+
+        def post(rows: np.ndarray) -> None:
+            nonlocal dropped
+            dropped += not feed.post(rows.astype(np.int32))
+
         try:
             _bound_refinement(eng, best, dual, selfish, deadline, remaining, target_gap,
-                              max_iterations, notes, post=lambda rows: feed.post(rows.astype(np.int32)))
+                              max_iterations, notes, post=post)
             _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)
         except BaseException:
             child.close()  # not left running (it is not daemonic) when the price iterations fail
+            feed.close()
             raise
+        if dropped:
+            notes.append(f"{dropped} stronger iterations' plans did not fit the search's feed (FEED_PLANS)")
         try:
             rows, accepted, mip_accepted, lns_accepted = child.result(
                 deadline - time.perf_counter() + CHILD_GRACE * remaining)
@@ -624,17 +663,24 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
                 _offer(best, found)
                 notes.append(f"the local search's process gave no final plan ({str(exc).splitlines()[0]}): "
                              f"its last posted plan ({found.cost:.2f}) is taken")
+        finally:
+            feed.close()  # the child has ended (answered or killed)
         best.shared = [np.inf, best.lower, best.upper]  # a lost child's costs are no plan here
     else:
         # one process: a first share of the search before the prices (a good plan makes a good
         # Polyak target), the price iterations and the stronger bound, the rest of the search
         generated: list[np.ndarray] = []  # the stronger iterations' plans, for the search's MIPs
 
+        def taken() -> list[np.ndarray]:
+            out = generated[:]
+            generated.clear()
+            return out
+
         def search(until: float, *, last: bool = False) -> tuple[int, int, int]:
             if _gap(best) <= target_gap or best.sim is None:
                 return 0, 0, 0
             rows, n_acc, n_mip, n_lns = _search(eng, best.sim, until, _enough(target_gap, best.shared), last=last,
-                                                plans=lambda: [generated.pop(0) for _ in range(len(generated))])
+                                                plans=taken)
             _offer(best, evaluate(eng, rows, np.arange(eng.n_cars)))
             return n_acc, n_mip, n_lns
 
