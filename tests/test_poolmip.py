@@ -150,9 +150,9 @@ def test_the_solvers_search_takes_the_generated_plans_as_they_come(monkeypatch) 
         taken.extend(out)
         return out
 
-    found, _, chosen, _ = scalable._search(eng, start, time.perf_counter() + 60, lambda plan: False, last=True,
+    found, _, chosen, _, pooled = scalable._search(eng, start, time.perf_counter() + 60, lambda plan: False, last=True,
                                            plans=plans, ready=lambda: bool(handed))
-    assert chosen > 0 and len(taken) >= 2
+    assert chosen > 0 and len(taken) >= 2 and pooled > eng.n_cars
     plan = evaluate(eng, found, np.arange(eng.n_cars))
     assert plan.cost <= start.cost
     _, unserved = split_cars(eng.disc)
@@ -160,5 +160,6 @@ def test_the_solvers_search_takes_the_generated_plans_as_they_come(monkeypatch) 
                               status=Status(TerminationCondition.FEASIBLE, "search"), objective=None,
                               bound=None, wall_seconds=0.0, notes=[])
     assert check_schedule(p, sched) == []
-    _, _, none_chosen, _ = scalable._search(eng, start, time.perf_counter() + 60, lambda plan: False, last=True)
-    assert none_chosen == 0
+    _, _, none_chosen, _, none_pooled = scalable._search(eng, start, time.perf_counter() + 60, lambda plan: False,
+                                                         last=True)
+    assert none_chosen == 0 and none_pooled == 0

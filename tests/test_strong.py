@@ -189,6 +189,9 @@ def test_solver_states_the_stronger_bound_and_chooses_among_their_plans(data_dir
     served = int(s.notes[0].split(" over ")[1].split(" ")[0])
     assert int(mip.split("best choice of their ")[1].split(" ")[0]) > 2 * served  # more than the start plans
     assert s.objective is not None and s.objective <= chosen + 0.01  # the note rounds to cents
+    # the iterations' plans reached the search (in its child process where fork is available)
+    search = next(n for n in s.notes if "choices among" in n)
+    assert int(search.split("choices among ")[1].split(" ")[0]) > served
     note = next(n for n in s.notes if n.startswith("price iterations with waiting priced per path"))
     strong = float(note.split(" bound ")[1].split(" ")[0])
     weak = float(note.split("(price iterations ")[1].split(")")[0])

@@ -502,14 +502,14 @@ def _rows_bytes(eng: Engine) -> int:
 
 def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimResult], bool], *,
             last: bool, plans: Callable[[], list[np.ndarray]] | None = None,
-            ready: Callable[[], bool] | None = None) -> tuple[np.ndarray, int, int, int]:
+            ready: Callable[[], bool] | None = None) -> tuple[np.ndarray, int, int, int, int]:
     """The local search from `start` until `until`: SEARCH_SWEEPS sweeps of destination batches, and
     where `last`, sweeps of station batches and of destination batches while they gain, with rounds
     of MIPs over the plans the stronger price iterations generated (`poolmip`; `plans()` returns those
     that came since it was last called, `ready()` says whether some have) while those save more per
     second than the sweeps, then ruin and recreate with the time left, which gives way to a round of
     MIPs whenever plans come. Returns (the plan's decision rows, group re-plans accepted, MIP choices
-    accepted, ruin-and-recreate moves accepted)."""
+    accepted, ruin-and-recreate moves accepted, plans in the pool)."""
     engines: dict[tuple[int, ...], Engine] = {}  # the groups' own engines, kept across the calls
     pool = PlanPool(eng)
     mips = MipSearch(eng, pool)
@@ -550,7 +550,7 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
             break
     n_lns = 0
     if not last:
-        return plan_rows(searched), n_acc, n_mip, n_lns
+        return plan_rows(searched), n_acc, n_mip, n_lns, pool.size
     pending = ready if ready is not None else (lambda: False)
     moves = 0
     while not enough(searched) and time.perf_counter() < until:
@@ -562,7 +562,7 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
         if not pending() or not fed():
             break
         searched, _ = mip_round(searched, until - time.perf_counter())
-    return plan_rows(searched), n_acc, n_mip, n_lns
+    return plan_rows(searched), n_acc, n_mip, n_lns, pool.size
 
 
 def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_start: WarmStart | None = None,
@@ -649,11 +649,11 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         if dropped:
             notes.append(f"{dropped} stronger iterations' plans did not fit the search's feed (FEED_PLANS)")
         try:
-            rows, accepted, mip_accepted, lns_accepted = child.result(
+            rows, accepted, mip_accepted, lns_accepted, pooled = child.result(
                 deadline - time.perf_counter() + CHILD_GRACE * remaining)
             _offer(best, evaluate(eng, rows, np.arange(eng.n_cars)))
         except (DeadlineExceeded, RuntimeError) as exc:
-            accepted = mip_accepted = lns_accepted = 0
+            accepted = mip_accepted = lns_accepted = pooled = 0
             posted = latest.value()
             if posted is None:
                 notes.append(f"the local search's process gave no plan ({str(exc).splitlines()[0]}): "
@@ -676,24 +676,24 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             generated.clear()
             return out
 
-        def search(until: float, *, last: bool = False) -> tuple[int, int, int]:
+        def search(until: float, *, last: bool = False) -> tuple[int, int, int, int]:
             if _gap(best) <= target_gap or best.sim is None:
-                return 0, 0, 0
-            rows, n_acc, n_mip, n_lns = _search(eng, best.sim, until, _enough(target_gap, best.shared), last=last,
-                                                plans=taken)
+                return 0, 0, 0, 0
+            rows, n_acc, n_mip, n_lns, n_pooled = _search(eng, best.sim, until, _enough(target_gap, best.shared),
+                                                          last=last, plans=taken)
             _offer(best, evaluate(eng, rows, np.arange(eng.n_cars)))
-            return n_acc, n_mip, n_lns
+            return n_acc, n_mip, n_lns, n_pooled
 
-        accepted, _, _ = search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
+        accepted, _, _, _ = search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
         dual_end = deadline - (1.0 - FIRST_SEARCH_SHARE) * search_share * remaining
         _bound_refinement(eng, best, dual, selfish, dual_end, (1.0 - search_share) * remaining,
                           target_gap, max_iterations, notes, post=lambda rows: generated.append(rows.copy()))
-        more, mip_accepted, lns_accepted = search(deadline, last=True)
+        more, mip_accepted, lns_accepted, pooled = search(deadline, last=True)
         accepted += more
         _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)  # time the search left over
     gap = _gap(best)
     notes.append(f"plan {best.upper - selfish_cost:+.2f} vs the selfish plan (cheapest sense); local search "
-                 f"accepted {accepted} group re-plans, {mip_accepted} choices among generated plans, "
+                 f"accepted {accepted} group re-plans, {mip_accepted} choices among {pooled} generated plans, "
                  f"{lns_accepted} ruin-and-recreate moves")
     assert best.sim is not None
     if best.prices is not None:  # hand on the prices of the best bound, not the last step's
