@@ -163,3 +163,16 @@ def test_the_solvers_search_takes_the_generated_plans_as_they_come(monkeypatch) 
     _, _, none_chosen, _, none_pooled = scalable._search(eng, start, time.perf_counter() + 60, lambda plan: False,
                                                          last=True)
     assert none_chosen == 0 and none_pooled == 0
+
+
+def test_the_search_adds_plans_only_while_its_time_lasts(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Handed far more plans than it can add before its deadline, the search leaves the rest (each
+    costs about 0.5 ms here: adding all 20000 took 10 s against a 0.3 s deadline)."""
+    monkeypatch.setattr(scalable, "ruin_recreate", lambda eng, plan, *a, **k: (plan, 0))
+    eng, rows, generated = _generated(congested_sioux_falls(), iterations=2)
+    start = evaluate(eng, rows, np.arange(eng.n_cars))
+    handed = [generated[0]] * 20_000
+    started = time.perf_counter()
+    scalable._search(eng, start, started + 0.3, lambda plan: False, last=True,
+                     plans=lambda: [handed.pop() for _ in range(len(handed))], ready=lambda: False)
+    assert time.perf_counter() - started < 2.0

@@ -515,9 +515,22 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
     mips = MipSearch(eng, pool)
     n_mip = 0
 
+    backlog: list[np.ndarray] = []  # plans taken from `plans`, not yet in the pool
+    per_plan = 0.0  # seconds the last plan took to add (60 ms at 2000 Irish cars)
+
     def fed() -> int:
-        """Plans taken from `plans` into the pool: how many were new."""
-        return sum(pool.add(rows.astype(np.int64)) for rows in plans()) if plans is not None else 0
+        """Plans from `plans` added to the pool while time is left (the rest wait for the next
+        call: a child adding a dozen plans at 2000 cars as its time ran out missed its deadline);
+        returns how many of their per-car plans were new."""
+        nonlocal per_plan
+        if plans is not None:
+            backlog.extend(plans())
+        new = 0
+        while backlog and time.perf_counter() + per_plan < until:
+            started = time.perf_counter()
+            new += pool.add(backlog.pop(0).astype(np.int64))
+            per_plan = time.perf_counter() - started
+        return new
 
     def mip_round(plan: SimResult, window: float) -> tuple[SimResult, float]:
         """A round of MIPs for at most `window` seconds (at least one MIP's time limit): the plan and
@@ -559,7 +572,7 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
                                          enough=lambda plan: enough(plan) or pending())
         n_lns += gained
         moves += 1
-        if not pending() or not fed():
+        if not (pending() or backlog) or not fed():
             break
         searched, _ = mip_round(searched, until - time.perf_counter())
     return plan_rows(searched), n_acc, n_mip, n_lns, pool.size
