@@ -125,9 +125,10 @@ PRIMAL_EVERY = 4
 #: Irish network, 5 s budgets: 0.42 s after the deadline at 460 cars, 0.45 s at 917, 1.08 s at 1833 in
 #: a 15 s budget: the search child's plan coming back, its paths, and `assemble_schedule`'s timelines,
 #: routes, slots and cost recount at 0.3-0.4 ms per car; the rest is margin for a slower or busier
-#: machine. 1.2 ms per car alone left 460 cars 0.13 s of margin, and a median of 5.02 s once). The
-#: fixed part is kept in one process too, and on short budgets it is a large share: 20 % of 1 s.
-FINISH_S_FIXED = 0.2
+#: machine. 1.2 ms per car alone left 460 cars 0.13 s of margin, and a median of 5.02 s once; with a
+#: fixed 0.2 s the benchmark's 460 cars ended at 4.84-4.98 s). The fixed part is kept in one process
+#: too, and on short budgets it is a large share: 30 % of 1 s.
+FINISH_S_FIXED = 0.3
 FINISH_S_PER_CAR = 1.0e-3
 #: With the search in a child process: it stops this share of the budget before the deadline (to
 #: send its plan back), and its plan is awaited up to this share after it; then the child is killed
