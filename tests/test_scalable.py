@@ -356,7 +356,7 @@ def test_station_batches_improve_where_destination_batches_have_converged(data_d
     assert better.cost == pytest.approx(evaluate(eng, plan_rows(better), np.arange(eng.n_cars)).cost)
 
 
-def test_group_engines_kept_across_search_calls_give_the_same_plans(data_dir) -> None:  # type: ignore[no-untyped-def]
+def test_group_engines_kept_across_search_calls_give_the_same_plans(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """`improve(engines=...)`: the groups' own engines kept from one call are used again by the next
     (the same objects, not rebuilt) and the plans are those of calls that build every engine anew."""
     from solver_core.discretise import Discretisation
@@ -377,8 +377,21 @@ def test_group_engines_kept_across_search_calls_give_the_same_plans(data_dir) ->
     first = dict(engines)
     assert first  # the first call kept its groups' engines
     kept, _ = improve(eng, kept, far, batch=8, max_sweeps=1, by_station=True, engines=engines)
+    import solver_core.lagrange.improve as improve_module
+
+    built: list[int] = []
+
+    class Counting(Engine):  # counts the engines the third call builds
+        def __init__(self, *args, **kwargs) -> None:  # type: ignore[no-untyped-def]
+            built.append(1)
+            super().__init__(*args, **kwargs)
+
+    monkeypatch.setattr(improve_module, "Engine", Counting)
+    groups = len(improve_module._groups(eng, 8, kept.W))
     kept, _ = improve(eng, kept, far, batch=8, max_sweeps=1, engines=engines)
-    assert any(engines.get(key) is sub for key, sub in first.items())  # used again, not rebuilt
+    monkeypatch.undo()
+    assert any(engines.get(key) is sub for key, sub in first.items())  # the kept ones are still there
+    assert len(built) < groups  # and used again: fewer engines built than the call has groups
     fresh, _ = improve(eng, start, far, batch=8, max_sweeps=1)
     fresh, _ = improve(eng, fresh, far, batch=8, max_sweeps=1, by_station=True)
     fresh, _ = improve(eng, fresh, far, batch=8, max_sweeps=1)

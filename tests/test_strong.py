@@ -235,7 +235,7 @@ def test_cap_follows_the_longest_wait_the_window_and_the_memory(data_dir, monkey
     assert scalable.STRONG_MIN_CAP <= below < preferred
     assert some(scalable.STRONG_ITERATIONS, below) <= window or below == scalable.STRONG_MIN_CAP
     # memory for 3 tensors only: 2 waited steps whatever the time
-    tensor = sum(blk.V.nbytes for blk in eng.blocks)
+    tensor = eng.tensor_bytes
     monkeypatch.setattr(scalable, "WAITED_MAX_BYTES", 3.5 * tensor)
     assert scalable._strong_cap(eng, dual, 100.0, plan) == 2
 

@@ -44,7 +44,7 @@ def simplex_qp(Q: np.ndarray, e: np.ndarray, start: np.ndarray | None = None) ->
     n = e.size
     scale = max(float(np.abs(Q).max(initial=0.0)), float(np.abs(e).max(initial=0.0)))
     if n == 1 or not scale > 0:
-        return np.ones(n) if n == 1 else np.full(n, 1.0 / n)
+        return np.full(n, 1.0 / n)
     Q, e = Q / scale, e / scale
     x0 = np.full(n, 1.0 / n) if start is None or start.size != n or not start.sum() > 0 else start / start.sum()
     res = minimize(lambda a: 0.5 * a @ Q @ a + e @ a, x0, jac=lambda a: Q @ a + e, method="SLSQP",
@@ -69,8 +69,6 @@ class ProximalBundle:
     step: list[np.ndarray] | None = None  # the last trial point's offset from the centre
     predicted: float = 0.0  # the model's rise at that trial point
     used: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the last step's cut weights
-    serious: int = 0
-    null: int = 0
     run: int = 0  # serious steps in a row (> 0) or null steps in a row (< 0) since t last changed
 
     @classmethod
@@ -107,7 +105,6 @@ class ProximalBundle:
         rise = value - self.value
         serious = rise >= SERIOUS_SHARE * self.predicted
         if serious:
-            self.serious += 1
             offset = [d.reshape(-1) for d in self.step]
             self.lin = [lin + sum(float(g[b] @ offset[b]) for b in range(len(offset)))
                         for lin, g in zip(self.lin, self.grads, strict=True)]
@@ -117,7 +114,6 @@ class ProximalBundle:
             if rise >= LONGER_SHARE * self.predicted or self.run >= LONGER_RUN:
                 self.t, self.run = self.t * LONGER, 0
         else:
-            self.null += 1
             self.run = min(self.run, 0) - 1
             if rise < 0 and self.run <= -SHORTER_RUN:
                 self.t, self.run = self.t * SHORTER, 0

@@ -50,6 +50,12 @@ class Column:
     station_cells: np.ndarray
     rows: np.ndarray  # its decision rows
 
+    @property
+    def key(self) -> tuple[float, bytes, bytes, bytes]:
+        """What makes two plans of one car the same to a master or a MIP: cost and cells used."""
+        return (round(self.cost, 9), self.edge_cells.tobytes(), self.edge_counts.tobytes(),
+                self.station_cells.tobytes())
+
 
 def columns_of(eng: Engine, rows: np.ndarray, cars: np.ndarray) -> list[Column]:
     """One column per car of `cars` (sorted) from its decision rows in `rows` (a car with none spends
@@ -131,7 +137,7 @@ class Master:
             self.allowed = np.maximum(self.allowed, 2 * counts.ravel().astype(np.int64) + 2)
         self.over = np.full(E * H, -1, dtype=np.int64)  # HiGHS column of each cell's overflow
         self._car_cells: list[set[int]] = [set() for _ in range(n)]
-        self._seen: set[tuple[int, float, bytes, bytes]] = set()
+        self._seen: set[tuple[int, tuple[float, bytes, bytes, bytes]]] = set()
         self.columns: list[Column] = []  # the plans, in the order of their HiGHS columns `x_index`
         self.x_index: list[int] = []
 
@@ -140,7 +146,7 @@ class Master:
         costs, starts, ind, val = [], [], [], []
         nz = 0
         for col in columns:
-            key = (col.car, round(col.cost, 9), col.edge_cells.tobytes(), col.station_cells.tobytes())
+            key = (col.car, col.key)
             if key in self._seen:
                 continue
             self._seen.add(key)

@@ -154,8 +154,8 @@ class Engine:
         self.lam = np.zeros((self.st_all.size, H))
         self.pi = [np.full(blk.G, self.w_wait) for blk in self.blocks]
         self._cars_of_block = [np.flatnonzero(self.block_of == b) for b in range(len(self.blocks))]
-        self._real_drive_costs: np.ndarray | None = None
-        self._arc_ends: np.ndarray | None = None  # per (edge, step): the step the arc ends, capped at H
+        # the unpriced drive costs and, per (edge, step), the step the arc ends (capped at H)
+        self._unpriced: tuple[np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ setup
     def _first_steps(self) -> np.ndarray:
@@ -242,14 +242,13 @@ class Engine:
     def _unpriced_drive_costs(self) -> tuple[np.ndarray, np.ndarray]:
         """The unpriced drive costs and, per (edge, step), the step the arc ends (capped at H),
         computed on first use."""
-        if self._real_drive_costs is None or self._arc_ends is None:
+        if self._unpriced is None:
             k = np.arange(self.H)[None, :]
             end = np.minimum(k + self.tau[:, None], self.H)
             inside = end - k
             over = self.tau[:, None] - inside
-            self._arc_ends = end
-            self._real_drive_costs = self.vot * inside + self.du * over
-        return self._real_drive_costs, self._arc_ends
+            self._unpriced = (self.vot * inside + self.du * over, end)
+        return self._unpriced
 
     def _drive_costs(self, mu: np.ndarray) -> np.ndarray:
         """`drive_costs` priced by `mu` (a new array): the unpriced part once per engine, mu summed over
@@ -260,6 +259,11 @@ class Engine:
         cs = np.zeros((self.E, H + 1))
         np.cumsum(mu, axis=1, out=cs[:, 1:])
         return base + np.take_along_axis(cs, ends, axis=1) - cs[:, :H]
+
+    @property
+    def tensor_bytes(self) -> int:
+        """Bytes of one value tensor of every block (what each waited-steps slice takes)."""
+        return sum(blk.V.nbytes for blk in self.blocks)
 
     def charge_prices(self) -> np.ndarray:
         """lam on the chargeable stations (rows of `st_ch`), shape (stations, H)."""

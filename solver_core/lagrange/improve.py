@@ -86,11 +86,6 @@ class _Group:
         return tuple(self.cars.tolist())
 
 
-def _tensor_bytes(sub: Engine) -> int:
-    """Bytes of an engine's value tensors."""
-    return sum(blk.V.nbytes for blk in sub.blocks)
-
-
 def _groups(eng: Engine, batch: int, W: np.ndarray) -> list[_Group]:
     """Cars of one (vehicle, destination) group, in batches of at most `batch` cars of similar waiting
     `W` (so one waiting price fits the batch)."""
@@ -103,11 +98,16 @@ def _groups(eng: Engine, batch: int, W: np.ndarray) -> list[_Group]:
     return out
 
 
+def at_stations(eng: Engine, rows: np.ndarray) -> np.ndarray:
+    """Which decision `rows` charge or wait at a station (the rows that hold or queue for a plug)."""
+    return np.isin(rows[:, 2], (K_CHARGE, K_WAIT)) & (eng.st_row[rows[:, 4]] >= 0)
+
+
 def _station_groups(eng: Engine, rows: np.ndarray, batch: int) -> list[_Group]:
     """Cars that charge or wait at one station, in the order they first do, in batches of at most
     `batch`: re-planned together they trade plugs and queue places across destinations, which the
     destination batches cannot (Irish 1000 cars: 41.23k, where those had converged, to 40.88k)."""
-    at = np.isin(rows[:, 2], (K_CHARGE, K_WAIT)) & (eng.st_row[rows[:, 4]] >= 0)
+    at = at_stations(eng, rows)
     out = []
     for st in np.unique(rows[at, 4]).tolist():
         sel = at & (rows[:, 4] == st)
@@ -172,7 +172,7 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
     accepted = 0
     last = 0.0  # seconds the last group took
     # value tensors of the groups' engines kept between sweeps and calls
-    kept_bytes = sum(_tensor_bytes(sub) for sub in engines.values())
+    kept_bytes = sum(sub.tensor_bytes for sub in engines.values())
     for _ in range(max_sweeps):
         gained = False
         for grp in sorted(groups, key=lambda g: -float(cur.W[g.cars].sum())):
@@ -197,8 +197,9 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
                     accepted += 1
                     gained = True
                     break
-            if fresh and kept_bytes + _tensor_bytes(sub) <= SUB_ENGINE_BYTES:  # kept while the kept stay small
-                kept_bytes += _tensor_bytes(sub)
+            held = sub.tensor_bytes
+            if fresh and kept_bytes + held <= SUB_ENGINE_BYTES:  # kept while the kept stay small
+                kept_bytes += held
                 engines[grp.key] = sub
             last = time.perf_counter() - started
         if not gained:

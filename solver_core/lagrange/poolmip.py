@@ -23,7 +23,7 @@ import numpy as np
 
 from solver_core.lagrange.colgen import Column, _quiet_highs, columns_of
 from solver_core.lagrange.core import K_CHARGE, K_WAIT, Engine, SimResult
-from solver_core.lagrange.improve import evaluate, never, others_of, plan_rows
+from solver_core.lagrange.improve import at_stations, evaluate, never, others_of, plan_rows
 
 #: Cars in one neighbourhood: those at the station first, then those with a generated plan there.
 #: Tried: every station's cars in chunks of 16 by the step they come, each with up to 8 more that have
@@ -36,25 +36,20 @@ MAX_CARS = 80
 MIP_SECONDS = 0.3
 
 
-def _key(col: Column) -> tuple[float, bytes, bytes, bytes]:
-    """What makes two plans of one car the same to the MIP: cost and cells used."""
-    return (round(col.cost, 9), col.edge_cells.tobytes(), col.edge_counts.tobytes(), col.station_cells.tobytes())
-
-
 @dataclass
 class PlanPool:
     """Each car's distinct plans generated so far (as master columns), and per station the cars with
     a plan that charges there."""
 
     eng: Engine
-    plans: list[dict[tuple[float, bytes, bytes, bytes], Column]] = field(default_factory=list)
-    at_station: dict[int, set[int]] = field(default_factory=dict)  # station node -> cars
-    version: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # per car: plans added
+    plans: list[dict[tuple[float, bytes, bytes, bytes], Column]] = field(init=False)  # per car, by `Column.key`
+    at_station: dict[int, set[int]] = field(init=False)  # station node -> cars
+    version: np.ndarray = field(init=False)  # per car: plans added
 
     def __post_init__(self) -> None:
-        if not self.plans:
-            self.plans = [{} for _ in range(self.eng.n_cars)]
-            self.version = np.zeros(self.eng.n_cars, dtype=np.int64)
+        self.plans = [{} for _ in range(self.eng.n_cars)]
+        self.at_station = {}
+        self.version = np.zeros(self.eng.n_cars, dtype=np.int64)
 
     def add(self, rows: np.ndarray) -> int:
         """Add the plans in decision `rows` (every car's, as a price iteration's best responses);
@@ -62,7 +57,7 @@ class PlanPool:
         eng = self.eng
         new = 0
         for col in columns_of(eng, rows, np.unique(rows[:, 0])):
-            key = _key(col)
+            key = col.key
             mine = self.plans[col.car]
             if key in mine:
                 continue
@@ -105,7 +100,7 @@ def choose_plans(eng: Engine, cur: SimResult, rows: np.ndarray, cars: np.ndarray
     cols: list[Column] = []
     first = np.zeros(cars.size + 1, dtype=np.int64)  # cars' first column; the current plan first
     for i, c in enumerate(cars.tolist()):
-        now = _key(current[i])
+        now = current[i].key
         cols += [current[i]] + [col for key, col in pool.plans[c].items() if key != now]
         first[i + 1] = len(cols)
     owner = np.repeat(np.arange(cars.size), np.diff(first))
@@ -187,7 +182,7 @@ def _neighbourhood(rows: np.ndarray, pool: PlanPool, node: int, max_cars: int) -
 
 def station_order(eng: Engine, rows: np.ndarray) -> list[int]:
     """Station nodes by the car-steps spent charging or waiting there in `rows`, busiest first."""
-    at = np.isin(rows[:, 2], (K_CHARGE, K_WAIT)) & (eng.st_row[rows[:, 4]] >= 0)
+    at = at_stations(eng, rows)
     nodes, count = np.unique(rows[at, 4], return_counts=True)
     return nodes[np.argsort(-count, kind="stable")].tolist()
 

@@ -18,7 +18,15 @@ from collections.abc import Callable
 import numpy as np
 
 from solver_core.lagrange.core import K_ARRIVE, K_CHARGE, K_DRIVE, K_END, K_WAIT, Engine, SimResult
-from solver_core.lagrange.improve import combined, evaluate, never, others_of, plan_rows, set_marginal_prices
+from solver_core.lagrange.improve import (
+    at_stations,
+    combined,
+    evaluate,
+    never,
+    others_of,
+    plan_rows,
+    set_marginal_prices,
+)
 from solver_core.lagrange.kernels import waited_walk
 
 #: Waited steps tracked exactly; beyond it each further step is priced at the cap's increment.
@@ -153,7 +161,7 @@ def ruin_recreate(eng: Engine, plan: SimResult, deadline: float, *, seed: int = 
     accepted = 0
     last = 0.0  # seconds the last move took
     while (started := time.perf_counter()) + last < deadline and not enough(cur):
-        at_station = np.isin(rows[:, 2], (K_CHARGE, K_WAIT)) & (eng.st_row[rows[:, 4]] >= 0)
+        at_station = at_stations(eng, rows)
         if not at_station.any():
             break
         st = rng.choice(np.unique(rows[at_station, 4]))

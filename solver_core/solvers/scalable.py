@@ -345,7 +345,7 @@ def _waited_cost(eng: Engine, dual: _Dual, fresh_tensors: int, cap: int = WAITED
     """Expected seconds of the waited-steps DP: cap + 1 backward passes and the allocation of
     `fresh_tensors` value tensors (at the rate measured when the engine's own were made: the first
     touch of fresh memory can cost more than a pass over it), with a margin."""
-    fresh = eng.fresh_s_per_byte * sum(blk.V.nbytes for blk in eng.blocks)
+    fresh = eng.fresh_s_per_byte * eng.tensor_bytes
     return 1.2 * ((cap + 1) * dual.per_backward + fresh_tensors * fresh)
 
 
@@ -356,7 +356,7 @@ def _strong_cap(eng: Engine, dual: _Dual, window: float, plan: SimResult | None)
     below STRONG_PREFERRED_CAP (or that first bound, if lower) where STRONG_PREFERRED_ITERATIONS of
     those fit; fewer
     (below 2: none) only where the tensors would pass WAITED_MAX_BYTES."""
-    tensor_bytes = max(1, sum(blk.V.nbytes for blk in eng.blocks))
+    tensor_bytes = max(1, eng.tensor_bytes)
     longest = STRONG_MAX_CAP if plan is None else int((eng.w0 + plan.W).max(initial=0)) + 4
     cap = min(STRONG_MAX_CAP, max(STRONG_MIN_CAP, longest), int(WAITED_MAX_BYTES // tensor_bytes) - 1)
     top = cap
@@ -422,7 +422,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         return
     if mode != "strong" and _gap(best) > target_gap:  # say why the stronger bound was not sought
         notes.append("no price iterations with waiting priced per path: " + (
-            f"3 value tensors would take {3 * sum(blk.V.nbytes for blk in eng.blocks) / 1e9:.1f} GB"
+            f"3 value tensors would take {3 * eng.tensor_bytes / 1e9:.1f} GB"
             if cap < 2 else
             f"{STRONG_MIN_ITERATIONS} of them (about {each:.2f} s each at "
             f"{cap} waited steps, {strong_cost:.2f} s the first) would not fit the {window:.2f} s window"))
@@ -517,7 +517,7 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
     n_mip = 0
 
     backlog: list[np.ndarray] = []  # plans taken from `plans`, not yet in the pool
-    per_plan = 0.0  # seconds the last plan took to add (60 ms at 2000 Irish cars)
+    per_plan = 0.0  # seconds the last plan took to add (12 ms at 1000 Irish cars, 25 ms at 2000)
 
     def fed() -> int:
         """Plans from `plans` added to the pool while time is left (the rest wait for the next
