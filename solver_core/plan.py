@@ -3,6 +3,9 @@ price it term by term from the paths alone (the solver's objective must equal th
 
 from __future__ import annotations
 
+import gc
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +26,9 @@ from solver_core.schedule import (
     relative_gap,
 )
 from solver_core.timegraph import ArcKind, CarGraph
+
+_DRIVE, _CHARGE, _WAIT, _ARRIVE, _END = (int(k) for k in (ArcKind.DRIVE, ArcKind.CHARGE, ArcKind.WAIT,
+                                                             ArcKind.ARRIVE, ArcKind.END))
 
 
 @dataclass(frozen=True)
@@ -89,13 +95,28 @@ def station_cost(disc: Discretisation, u: np.ndarray) -> float:
     return float(w.station_deviation * np.abs(u[rows] - target).sum())
 
 
+@contextmanager
+def _collector_paused() -> Iterator[None]:
+    """The cyclic garbage collector off meanwhile: a schedule is tens of thousands of new objects, all
+    kept, and the collections their allocation set off found nothing to free but took up to a third
+    of the time (0.38-0.59 s against 0.32 s for 917 Irish cars)."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
 def assemble_schedule(disc: Discretisation, paths: list[CarPath], unserved: list[UnservedCar], *,
                       solver: str, status: Status, objective: float | None, bound: float | None,
                       wall_seconds: float, notes: list[str] | None = None) -> Schedule:
     """The Schedule for these paths; costs are recomputed here from the paths."""
     v = edge_step_counts(disc, paths)
     u = station_step_counts(disc, paths)
-    plans = [_car_plan(disc, p, v) for p in paths]
+    with _collector_paused():
+        plans = [_car_plan(disc, p, v) for p in paths]
     total = CostBreakdown()
     for plan in plans:
         total.add(plan.cost)
@@ -137,45 +158,47 @@ def _car_plan(disc: Discretisation, path: CarPath, v: np.ndarray) -> CarPlan:
     final_node: str | None = None
     final_edge: tuple[str, str] | None = None
     final_remaining = 0
-    drive_unit = disc.drive_unit
-    for a in path.arcs:
-        kind, k, n_steps = ArcKind(int(g.kind[a])), int(g.k[a]), int(g.steps[a])
-        if kind == ArcKind.DRIVE:
-            e = int(g.edge[a])
+    drive_unit, drive_step_cost = disc.drive_unit, disc.drive_step_cost
+    charge_time_cost, w_cong = disc.charge_time_cost, w.congestion_quadratic
+    arcs = path.arcs
+    first_arc = int(arcs[0]) if arcs.size else -1
+    # the arcs' columns as Python lists: indexing numpy arrays one scalar at a time was most of the time
+    columns = (g.kind[arcs], g.k[arcs], g.steps[arcs], g.edge[arcs], g.node[arcs], g.dlevel[arcs], g.head[arcs],
+               g.cost[arcs], arcs)
+    for kind, k, n_steps, e, n, d, head, arc_cost, a in zip(*(c.tolist() for c in columns), strict=True):
+        if kind == _DRIVE:
             edge = net.edges[e]
-            is_entry = setup.entry_edge is not None and k == 0 and a == path.arcs[0]
+            is_entry = setup.entry_edge is not None and k == 0 and a == first_arc
             tau = setup.entry_steps if is_entry else int(disc.edge_steps[e])
             km = setup.entry_km if is_entry else edge.length_km
             offset = (edge.length_km - setup.entry_km) if is_entry else 0.0
-            c = -int(g.dlevel[a])
-            e0, e1 = level * q, (level - c) * q
+            e0, e1 = level * q, (level + d) * q
             if route and route[-1].departure_step is None and not is_entry:
                 last = route[-1]
                 route[-1] = RouteStop(last.node, last.arrival_step, k, last.energy_kwh)
+            ends = (edge.tail, edge.head)
             for i in range(n_steps):
                 frac = i / tau
-                steps.append(TimelineStep(k + i, Mode.DRIVING, edge=(edge.tail, edge.head),
-                                          energy_kwh=e0 + (e1 - e0) * frac, progress_km=offset + km * frac,
-                                          trip_km=trip + km * frac))
-                cost.congestion += w.congestion_quadratic * v[e, k + i]
-            cost.driving += disc.drive_step_cost * n_steps
-            level -= c
-            if int(g.head[a]) == g.sink:  # the edge continues past the horizon
-                cost.terminal += float(g.cost[a]) - drive_unit * n_steps
+                steps.append(TimelineStep(k + i, Mode.DRIVING, edge=ends, energy_kwh=e0 + (e1 - e0) * frac,
+                                          progress_km=offset + km * frac, trip_km=trip + km * frac))
+            cost.congestion += w_cong * float(v[e, k:k + n_steps].sum())
+            cost.driving += drive_step_cost * n_steps
+            level += d
+            if head == g.sink:  # the edge continues past the horizon
+                cost.terminal += arc_cost - drive_unit * n_steps
                 trip += km * n_steps / tau
-                final_edge = (edge.tail, edge.head)
+                final_edge = ends
                 final_remaining = tau - n_steps
             else:
                 trip += km
                 route.append(RouteStop(edge.head, k + n_steps, None, level * q))
-        elif kind == ArcKind.CHARGE:
-            n, d = int(g.node[a]), int(g.dlevel[a])
+        elif kind == _CHARGE:
             kwh = d * q
             node_id = net.nodes[n].id
             steps.append(TimelineStep(k, Mode.CHARGING, node=node_id, energy_kwh=level * q, charge_kwh=kwh,
                                       trip_km=trip))
             price = float(disc.price[n, k]) * kwh
-            cost.charging_time += disc.charge_time_cost
+            cost.charging_time += charge_time_cost
             cost.electricity += price
             cost.degradation += float(disc.degradation_cost(car.vehicle, kwh))
             if slots and slots[-1].station == node_id and slots[-1].end_step == k:
@@ -184,18 +207,17 @@ def _car_plan(disc: Discretisation, path: CarPath, v: np.ndarray) -> CarPlan:
             else:
                 slots.append(ChargingSlot(node_id, k, k + 1, kwh, price))
             level += d
-        elif kind == ArcKind.WAIT:
-            steps.append(TimelineStep(k, Mode.WAITING, node=net.nodes[int(g.node[a])].id, energy_kwh=level * q,
-                                      trip_km=trip))
+        elif kind == _WAIT:
+            steps.append(TimelineStep(k, Mode.WAITING, node=net.nodes[n].id, energy_kwh=level * q, trip_km=trip))
             waits += 1
-        elif kind == ArcKind.ARRIVE:
-            node_id = net.nodes[int(g.node[a])].id
+        elif kind == _ARRIVE:
+            node_id = net.nodes[n].id
             for kk in range(k, H):
                 steps.append(TimelineStep(kk, Mode.ARRIVED, node=node_id, energy_kwh=level * q, trip_km=trip))
             arrived_at, arrival_energy, final_node = k, level * q, node_id
-        elif kind == ArcKind.END:
-            cost.terminal += float(g.cost[a])
-            final_node = net.nodes[int(g.node[a])].id
+        elif kind == _END:
+            cost.terminal += arc_cost
+            final_node = net.nodes[n].id
     wp = car.waited_steps
     cost.waiting = w.waiting_quadratic * ((wp + waits) ** 2 - wp**2)
     for t in COST_TERMS:  # tidy float noise

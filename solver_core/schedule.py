@@ -106,7 +106,7 @@ class CostBreakdown:
             setattr(self, t, getattr(self, t) + getattr(other, t))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class TimelineStep:
     """Step k of a car's plan: the mode during [k, k+1), where it is, energy at the start of k.
 

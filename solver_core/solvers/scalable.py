@@ -121,15 +121,17 @@ INTEGER_SHARE = 0.3
 FIRST_STEP = 1.0
 #: Capacity-aware primal simulations run every this many price iterations (the search does better).
 PRIMAL_EVERY = 4
-#: Seconds reserved for what follows the search: a fixed part and a part per car (measured on the
-#: Irish network, 5 s budgets: 0.42 s after the deadline at 460 cars, 0.45 s at 917, 1.08 s at 1833 in
-#: a 15 s budget: the search child's plan coming back, its paths, and `assemble_schedule`'s timelines,
-#: routes, slots and cost recount at 0.3-0.4 ms per car; the rest is margin for a slower or busier
-#: machine. 1.2 ms per car alone left 460 cars 0.13 s of margin, and a median of 5.02 s once; with a
-#: fixed 0.2 s the benchmark's 460 cars ended at 4.84-4.98 s). The fixed part is kept in one process
-#: too, and on short budgets it is a large share: 30 % of 1 s.
-FINISH_S_FIXED = 0.3
-FINISH_S_PER_CAR = 1.0e-3
+#: Seconds reserved for what follows the search: a fixed part and a part per car. After the deadline
+#: come the search child's plan coming back, its paths, and `assemble_schedule` (0.29 s at 917 Irish
+#: cars since it reads each path's arcs as lists with the garbage collector paused; 0.38-0.64 s
+#: before). Measured after the deadline in a forked child as `bench/scale.py` runs it (Irish, seed 1):
+#: 0.13-0.25 s at 461 cars, 0.34-0.50 s at 917, 0.77-0.96 s at 1830 (15 s budget); Chicago-Sketch
+#: 1.03-1.14 s at 1946. With 0.3 s + 1 ms per car, run alternately with this (twice each, two
+#: repeats): gaps at 917 cars 9.3-12.4 % against 7.3-9.9 %, at 1830 cars 11.8-13.0 % against
+#: 9.5-11.7 %; the longest walls 4.70 s (5 s) and 14.48 s (15 s). The fixed part is kept in one
+#: process too, and on short budgets it is a large share: 25 % of 1 s.
+FINISH_S_FIXED = 0.25
+FINISH_S_PER_CAR = 6.0e-4
 #: With the search in a child process: it stops this share of the budget before the deadline (to
 #: send its plan back), and its plan is awaited up to this share after it; then the child is killed
 #: and the last plan it posted is taken (`POST_EVERY`), so an overrun costs at most this much wall time.
