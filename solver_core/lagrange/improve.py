@@ -71,9 +71,22 @@ def never(plan: SimResult) -> bool:
 SUB_ENGINE_BYTES = 256e6
 
 
+#: The re-plans price a waiting step at its true increment w(2W+1) as if the car had already waited
+#: this many steps more than it has: the mean increment of its next 2 * WAIT_AHEAD + 1 waits, where
+#: the increment of the next one alone (and the first one's, which the search tried too) priced long
+#: waits far below their cost, and the re-plans proposed them only to be refused. From the selfish
+#: start at 1000 cars, 4 s of sweeps alone, seeds 1-3 (one run each): Irish 40.2k / 39.3k / 39.9k
+#: with 6 (40.2-40.3k / 39.2-39.4k / 39.7-40.0k with 4, 8 or 12), against 41.2k / 40.5k / 40.9k at
+#: about 3.5 s and 40.65k / 39.61k for seeds 1-2 after 20-25 s before (40.14k / 38.87k after 30 s
+#: with the price at 4 more); Sioux Falls seeds 1-2 40.63k / 40.92k against 41.06k / 41.36-41.44k;
+#: Chicago-Sketch 27.51-27.54k / 27.47-27.49k against 27.65k / 27.61k.
+WAIT_AHEAD = 6
+
+
 def _wait_price(eng: Engine, waited: np.ndarray) -> float:
-    """One waiting step's true increment w(2W+1), averaged over cars that have waited `waited` steps."""
-    return eng.w_wait * (1.0 + 2.0 * float(waited.mean()))
+    """The waiting price of a batch of cars that have waited `waited` steps: the true increment
+    w(2W+1) at WAIT_AHEAD steps more, averaged over the cars."""
+    return eng.w_wait * (1.0 + 2.0 * (float(waited.mean()) + WAIT_AHEAD))
 
 
 @dataclass
@@ -186,17 +199,14 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
             mine = np.isin(rows[:, 0], grp.cars)
             own = evaluate(eng, rows[mine], grp.cars)
             others = others_of(cur, own)
-            w0 = eng.w0[grp.cars]
-            for price in {_wait_price(eng, w0), _wait_price(eng, w0 + own.W[grp.cars])}:
-                new_rows = _replan(eng, sub, grp.cars, others, price)
-                cand = combined(eng, others, evaluate(eng, new_rows, grp.cars))
-                if cand.cost < cur.cost - 1e-9 * max(1.0, abs(cur.cost)):
-                    rows = np.concatenate([rows[~mine], new_rows])
-                    cand.decisions = [tuple(rows.T.copy())]
-                    cur = cand
-                    accepted += 1
-                    gained = True
-                    break
+            new_rows = _replan(eng, sub, grp.cars, others, _wait_price(eng, eng.w0[grp.cars] + own.W[grp.cars]))
+            cand = combined(eng, others, evaluate(eng, new_rows, grp.cars))
+            if cand.cost < cur.cost - 1e-9 * max(1.0, abs(cur.cost)):
+                rows = np.concatenate([rows[~mine], new_rows])
+                cand.decisions = [tuple(rows.T.copy())]
+                cur = cand
+                accepted += 1
+                gained = True
             held = sub.tensor_bytes
             if fresh and kept_bytes + held <= SUB_ENGINE_BYTES:  # kept while the kept stay small
                 kept_bytes += held
