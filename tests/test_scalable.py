@@ -398,3 +398,26 @@ def test_group_engines_kept_across_search_calls_give_the_same_plans(data_dir, mo
     assert kept.cost == fresh.cost
     assert np.array_equal(plan_rows(kept), plan_rows(fresh))
     assert kept.cost < start.cost
+
+
+def test_search_prices_a_wait_at_the_mean_increment_of_the_waits_ahead() -> None:
+    """The local search's batch waiting price: the true quadratic increment w((W+m)^2 - W^2) of the
+    next m = 2 * WAIT_AHEAD + 1 waits, spread over them, averaged over the batch's cars; at least
+    the next wait's own increment, so long waits are not proposed at the first one's price."""
+    from solver_core.discretise import Discretisation
+    from solver_core.lagrange.core import Engine
+    from solver_core.lagrange.improve import WAIT_AHEAD, _wait_price
+    from solver_core.solvers.common import split_cars
+
+    p = irish(20, seed=1)
+    disc = Discretisation(p)
+    setups, _ = split_cars(disc)
+    eng = Engine(disc, setups)
+    assert eng.w_wait > 0 and WAIT_AHEAD >= 1
+    m = 2 * WAIT_AHEAD + 1
+    for waited in (0, 3, 17):
+        price = _wait_price(eng, np.array([waited]))
+        assert price * m == pytest.approx(eng.w_wait * ((waited + m) ** 2 - waited**2))
+        assert price > eng.w_wait * (2 * waited + 1)  # above the next wait's increment
+    mixed = _wait_price(eng, np.array([0, 4, 11]))
+    assert mixed == pytest.approx(np.mean([_wait_price(eng, np.array([w])) for w in (0, 4, 11)]))

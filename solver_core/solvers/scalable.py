@@ -132,6 +132,12 @@ PRIMAL_EVERY = 4
 #: process too, and on short budgets it is a large share: 25 % of 1 s.
 FINISH_S_FIXED = 0.25
 FINISH_S_PER_CAR = 6.0e-4
+#: ... and at least this many times what the start plans took in this solve: the same kind of per-car
+#: Python work as the finish, so a probe of how fast this machine is now (its speed varies by the
+#: minute: the benchmark's Irish 500 and 1000 car solves ended at 5.24-5.25 s in one run, 3.5-4.5 s
+#: in the next). Measured: after the deadline 2.4-2.7 times the start plans' time (0.14 s at 917
+#: Irish cars, 0.26 s at 1830).
+FINISH_START_RATIO = 4.0
 #: With the search in a child process: it stops this share of the budget before the deadline (to
 #: send its plan back), and its plan is awaited up to this share after it; then the child is killed
 #: and the last plan it posted is taken (`POST_EVERY`), so an overrun costs at most this much wall time.
@@ -619,7 +625,11 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             m = warm_start.remaining_moves(s.car.id)
             if m is not None:
                 keep[c] = m
+    started = time.perf_counter()
     _, selfish, warm_plan, kept = start_plans(disc, setups, keep)
+    # the start plans are per-car Python work like the finish's: on a machine slower now, keep more
+    finish = FINISH_START_RATIO * (time.perf_counter() - started)
+    deadline = min(deadline, t0 + max(0.1, time_limit - finish))
     _offer(best, evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars)))
     selfish_cost = best.upper
     if warm_plan is not None:
