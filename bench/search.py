@@ -54,10 +54,10 @@ def sweeps(eng: Engine, start: SimResult, seconds: float) -> tuple[SimResult, li
     return plan, trace
 
 
-def cost_at(trace: list[tuple[float, float]], t: float) -> float:
-    """The plan cost the search had at `t` seconds (the start's if no sweep had ended)."""
+def cost_at(trace: list[tuple[float, float]], t: float) -> str:
+    """The plan cost the search had at `t` seconds ("-" if no sweep had ended by then)."""
     done = [c for s, c in trace if s <= t]
-    return done[-1] if done else float("nan")
+    return f"{done[-1]:.0f}" if done else "-"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
                         improve_module.WAIT_AHEAD = ahead
                         plan, trace = sweeps(eng, start, args.seconds)
                         print(f"| {network} | {eng.n_cars} | {seed} | {ahead:g} | {start.cost:.0f} | "
-                              f"{cost_at(trace, args.seconds / 2):.0f} | {cost_at(trace, args.seconds):.0f} | "
+                              f"{cost_at(trace, args.seconds / 2)} | {cost_at(trace, args.seconds)} | "
                               f"{len(trace)} | {int(plan.W.sum())} |", flush=True)
     finally:
         improve_module.WAIT_AHEAD = default
