@@ -421,3 +421,34 @@ def test_search_prices_a_wait_at_the_mean_increment_of_the_waits_ahead() -> None
         assert price > eng.w_wait * (2 * waited + 1)  # above the next wait's increment
     mixed = _wait_price(eng, np.array([0, 4, 11]))
     assert mixed == pytest.approx(np.mean([_wait_price(eng, np.array([w])) for w in (0, 4, 11)]))
+
+
+def test_a_slow_start_keeps_more_time_for_the_finish(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """On a machine slow now (here: the start plans and the schedule's assembly made slower by the
+    same factor) the solve still ends within its budget: the time kept after the search's deadline
+    is at least FINISH_START_RATIO times what the start plans took. With the fixed reserve alone
+    (0.25 s + 0.6 ms per car) this solve would end about 0.8 s past its budget."""
+    import time
+
+    import solver_core.solvers.scalable as scalable
+
+    delay = 0.3
+    slow_start, slow_assembly = scalable.start_plans, scalable.assemble_schedule
+
+    def start_plans(*args, **kwargs):  # type: ignore[no-untyped-def]
+        time.sleep(delay)
+        return slow_start(*args, **kwargs)
+
+    def assemble_schedule(*args, **kwargs):  # type: ignore[no-untyped-def]
+        time.sleep(3 * delay)
+        return slow_assembly(*args, **kwargs)
+
+    monkeypatch.setattr(scalable, "start_plans", start_plans)
+    monkeypatch.setattr(scalable, "assemble_schedule", assemble_schedule)
+    assert scalable.FINISH_START_RATIO * delay > 3 * delay > scalable.FINISH_S_FIXED + 0.2
+    p = irish(150, seed=1)
+    budget = 3.0
+    started = time.perf_counter()
+    s = solve_scalable(p, time_limit=budget, target_gap=0.0)  # the whole budget: no target to stop at
+    assert time.perf_counter() - started <= budget
+    _valid(p, s)
