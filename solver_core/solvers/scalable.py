@@ -129,15 +129,16 @@ PRIMAL_EVERY = 4
 #: 1.03-1.14 s at 1946. With 0.3 s + 1 ms per car, run alternately with this (twice each, two
 #: repeats): gaps at 917 cars 9.3-12.4 % against 7.3-9.9 %, at 1830 cars 11.8-13.0 % against
 #: 9.5-11.7 %; the longest walls 4.70 s (5 s) and 14.48 s (15 s). The fixed part is kept in one
-#: process too, and on short budgets it is a large share: 25 % of 1 s.
-FINISH_S_FIXED = 0.25
+#: process too, and on short budgets it is a large share: 30 % of 1 s. It was 0.25 s for those
+#: measurements; with it, in a slow spell, the benchmark's Irish 500 car solves ended at 4.70-4.98 s.
+FINISH_S_FIXED = 0.3
 FINISH_S_PER_CAR = 6.0e-4
 #: ... and at least this many times what the start plans took in this solve: the same kind of per-car
 #: Python work as the finish, so a probe of how fast this machine is now (its speed varies by the
 #: minute: the benchmark's Irish 500 and 1000 car solves ended at 5.24-5.25 s in one run, 3.5-4.5 s
 #: in the next). Measured: after the deadline 2.4-2.7 times the start plans' time (0.14 s at 917
-#: Irish cars, 0.26 s at 1830).
-FINISH_START_RATIO = 4.0
+#: Irish cars, 0.26 s at 1830); 5 for a margin (4 in the benchmark runs of 2026-12-14 at e70eece).
+FINISH_START_RATIO = 5.0
 #: With the search in a child process: it stops this share of the budget before the deadline (to
 #: send its plan back), and its plan is awaited up to this share after it; then the child is killed
 #: and the last plan it posted is taken (`POST_EVERY`), so an overrun costs at most this much wall time.
