@@ -79,7 +79,8 @@ SUB_ENGINE_BYTES = 256e6
 #: with 6 (40.2-40.3k / 39.2-39.4k / 39.7-40.0k with 4, 8 or 12), against 41.2k / 40.5k / 40.9k at
 #: about 3.5 s and 40.65k / 39.61k for seeds 1-2 after 20-25 s before (40.14k / 38.87k after 30 s
 #: with the price at 4 more); Sioux Falls seeds 1-2 40.63k / 40.92k against 41.06k / 41.36-41.44k;
-#: Chicago-Sketch 27.51-27.54k / 27.47-27.49k against 27.65k / 27.61k.
+#: Chicago-Sketch 27.51-27.54k / 27.47-27.49k against 27.65k / 27.61k. `bench/search.py` compares values
+#: (docs/scalable.md gives its table).
 WAIT_AHEAD = 6
 
 
