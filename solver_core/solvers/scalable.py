@@ -40,6 +40,7 @@ from solver_core.lagrange.assemble import car_paths
 from solver_core.lagrange.colgen import columns_of, master_of, waited_lower
 from solver_core.lagrange.core import K_CHARGE, K_DRIVE, K_WAIT, Engine, SimResult
 from solver_core.lagrange.improve import evaluate, improve, plan_rows
+from solver_core.lagrange.kernels import warm_up
 from solver_core.lagrange.poolmip import MipSearch, PlanPool
 from solver_core.lagrange.strong import spare_fits, strong_prices
 from solver_core.lagrange.waited import ruin_recreate
@@ -139,6 +140,8 @@ FINISH_S_PER_CAR = 6.0e-4
 #: in the next). Measured: after the deadline 2.4-2.7 times the start plans' time (0.14 s at 917
 #: Irish cars, 0.26 s at 1830); 5 for a margin (4 in the benchmark runs of 2026-12-14 at e70eece).
 FINISH_START_RATIO = 5.0
+#: ... but at most this share of the budget from that probe (one slow moment multiplied by 5).
+FINISH_PROBE_SHARE = 0.3
 #: With the search in a child process: it stops this share of the budget before the deadline (to
 #: send its plan back), and its plan is awaited up to this share after it; then the child is killed
 #: and the last plan it posted is taken (`POST_EVERY`), so an overrun costs at most this much wall time.
@@ -626,10 +629,11 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             m = warm_start.remaining_moves(s.car.id)
             if m is not None:
                 keep[c] = m
+    warm_up()  # the kernels loaded first: a process's first solve must not take their loading for slowness
     started = time.perf_counter()
     _, selfish, warm_plan, kept = start_plans(disc, setups, keep)
     # the start plans are per-car Python work like the finish's: on a machine slower now, keep more
-    finish = FINISH_START_RATIO * (time.perf_counter() - started)
+    finish = min(FINISH_START_RATIO * (time.perf_counter() - started), FINISH_PROBE_SHARE * time_limit)
     deadline = min(deadline, t0 + max(0.1, time_limit - finish))
     _offer(best, evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars)))
     selfish_cost = best.upper
@@ -647,10 +651,12 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
     _dual_loop(eng, best, dual, deadline, target_gap, 1)
     if warm_start is not None:
         _warm_waited_bound(eng, best, dual, deadline, target_gap, notes)
-    remaining = deadline - time.perf_counter()
+    remaining = max(0.0, deadline - time.perf_counter())
+    if remaining == 0.0:
+        notes.append("no time left for the search and the price iterations after the start plans")
     if parallel is None:
         parallel = can_fork()
-    if parallel and _gap(best) > target_gap and best.sim is not None:
+    if parallel and remaining > 0 and _gap(best) > target_gap and best.sim is not None:
         # the search in a child process on the other core, the prices here, each for the whole budget
         best.shared = mp.get_context("fork").Array("d", best.shared, lock=False)
         start, shared = best.sim, best.shared
