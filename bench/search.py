@@ -1,12 +1,14 @@
-"""The local search alone, from the selfish start: plan cost after each sweep, for waiting prices.
+"""The local search alone, from the selfish start: the plan cost it reaches, for waiting prices.
 
-The scalable solver's plan comes from this search (`solver_core.lagrange.improve`): one sweep of
-destination batches, then sweeps of station batches and destination batches in turn, each batch of
-cars re-planned by a small DP with a waiting step priced at the true increment w(2W+1) as if each
-car had waited `WAIT_AHEAD` steps more than it has. This script runs that schedule of sweeps in one
-process for `--seconds` (no price iterations beside it) for each `--wait-ahead` value, and prints a
-table: the plan cost reached by the end, at the halfway point, the sweeps done and the waiting
-car-steps. Values are run in turn for each seed, so a machine that drifts affects them alike.
+The scalable solver's plan comes from its local search (`solver_core.solvers.scalable._search`: one
+sweep of destination batches, then sweeps of station batches and destination batches in turn, ruin
+and recreate once they converge), each batch of cars re-planned by a small DP with a waiting step
+priced at the true increment w(2W+1) as if each car had waited `WAIT_AHEAD` steps more than it has
+(`solver_core.lagrange.improve`). This script runs that search in one process, handed no generated
+plans (so no MIP rounds) and with no price iterations beside it, for half of `--seconds` and for all
+of it, for each `--wait-ahead` value, and prints a table: the plan cost reached in each, and the
+waiting car-steps of the longer one. Values are run in turn for each seed, so a machine that drifts
+affects them alike.
 
     .venv/bin/python bench/search.py --networks irish --cars 1000 --seconds 4 --seeds 1 2 3 --wait-ahead 0 6
 """
@@ -26,38 +28,18 @@ sys.path.insert(0, str(ROOT))
 import solver_core.lagrange.improve as improve_module  # noqa: E402
 from solver_core.discretise import Discretisation  # noqa: E402
 from solver_core.lagrange.core import Engine, SimResult  # noqa: E402
-from solver_core.lagrange.improve import evaluate, improve, plan_rows  # noqa: E402
+from solver_core.lagrange.improve import evaluate, never, plan_rows  # noqa: E402
 from solver_core.lagrange.kernels import warm_up  # noqa: E402
 from solver_core.scenarios import SCENARIOS  # noqa: E402
 from solver_core.solvers.common import split_cars  # noqa: E402
+from solver_core.solvers.scalable import _search  # noqa: E402
 from solver_core.solvers.selfish import start_plans  # noqa: E402
 
-#: cars re-planned together, as the solver's SEARCH_BATCH
-BATCH = 8
 
-
-def sweeps(eng: Engine, start: SimResult, seconds: float) -> tuple[SimResult, list[tuple[float, float]]]:
-    """The plan, and (seconds since the start, plan cost) after each sweep, in the solver's order, until
-    the time is up or a station and a destination sweep gain nothing."""
-    t0 = time.perf_counter()
-    until = t0 + seconds
-    engines: dict[tuple[int, ...], Engine] = {}
-    plan, _ = improve(eng, start, until, batch=BATCH, max_sweeps=1, engines=engines)
-    trace = [(time.perf_counter() - t0, plan.cost)]
-    while time.perf_counter() < until:
-        entered = plan.cost
-        for by_station in (True, False):
-            plan, _ = improve(eng, plan, until, batch=BATCH, max_sweeps=1, by_station=by_station, engines=engines)
-            trace.append((time.perf_counter() - t0, plan.cost))
-        if plan.cost >= entered:
-            break
-    return plan, trace
-
-
-def cost_at(trace: list[tuple[float, float]], t: float) -> str:
-    """The plan cost the search had at `t` seconds ("-" if no sweep had ended by then)."""
-    done = [c for s, c in trace if s <= t]
-    return f"{done[-1]:.0f}" if done else "-"
+def search(eng: Engine, start: SimResult, seconds: float) -> SimResult:
+    """The solver's local search from `start` for `seconds` (the plan it ends with, priced)."""
+    rows, *_ = _search(eng, start, time.perf_counter() + seconds, never, last=True)
+    return evaluate(eng, rows, np.arange(eng.n_cars))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -70,9 +52,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="waited steps ahead the waiting price is taken at (0: the next wait's increment)")
     args = ap.parse_args(argv)
     warm_up()
-    print(f"| network | cars | seed | wait ahead | start | cost at {args.seconds / 2:g} s | cost at {args.seconds:g} s "
-          f"| sweeps | waiting car-steps |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print(f"| network | cars | seed | wait ahead | start | cost in {args.seconds / 2:g} s | cost in {args.seconds:g} s "
+          f"| waiting car-steps |")
+    print("|---|---|---|---|---|---|---|---|")
     default = improve_module.WAIT_AHEAD
     try:
         for network in args.networks:
@@ -86,10 +68,10 @@ def main(argv: list[str] | None = None) -> int:
                     start = evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars))
                     for ahead in args.wait_ahead:
                         improve_module.WAIT_AHEAD = ahead
-                        plan, trace = sweeps(eng, start, args.seconds)
-                        print(f"| {network} | {eng.n_cars} | {seed} | {ahead:g} | {start.cost:.0f} | "
-                              f"{cost_at(trace, args.seconds / 2)} | {cost_at(trace, args.seconds)} | "
-                              f"{len(trace)} | {int(plan.W.sum())} |", flush=True)
+                        half = search(eng, start, args.seconds / 2)
+                        whole = search(eng, start, args.seconds)
+                        print(f"| {network} | {eng.n_cars} | {seed} | {ahead:g} | {start.cost:.0f} | {half.cost:.0f} | "
+                              f"{whole.cost:.0f} | {int(whole.W.sum())} |", flush=True)
     finally:
         improve_module.WAIT_AHEAD = default
     return 0

@@ -27,6 +27,8 @@ from solver_core.schedule import (
 )
 from solver_core.timegraph import ArcKind, CarGraph
 
+#: ArcKind's members as plain ints for `_car_plan`'s loop: comparing an int with a member costs 12 times as
+#: much (18 against 1.5 us for 50 arcs)
 _DRIVE, _CHARGE, _WAIT, _ARRIVE, _END = (int(k) for k in (ArcKind.DRIVE, ArcKind.CHARGE, ArcKind.WAIT,
                                                              ArcKind.ARRIVE, ArcKind.END))
 

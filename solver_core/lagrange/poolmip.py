@@ -22,7 +22,7 @@ import highspy
 import numpy as np
 
 from solver_core.lagrange.colgen import Column, _quiet_highs, columns_of
-from solver_core.lagrange.core import K_CHARGE, K_WAIT, Engine, SimResult
+from solver_core.lagrange.core import K_CHARGE, Engine, SimResult
 from solver_core.lagrange.improve import at_stations, evaluate, never, others_of, plan_rows
 
 #: Cars in one neighbourhood: those at the station first, then those with a generated plan there.
@@ -173,7 +173,7 @@ def choose_plans(eng: Engine, cur: SimResult, rows: np.ndarray, cars: np.ndarray
 def _neighbourhood(rows: np.ndarray, pool: PlanPool, node: int, max_cars: int) -> np.ndarray:
     """Cars charging or waiting at station `node` in `rows`, then cars with a pooled plan charging
     there, at most `max_cars` (sorted)."""
-    here = np.isin(rows[:, 2], (K_CHARGE, K_WAIT)) & (rows[:, 4] == node)
+    here = at_stations(pool.eng, rows) & (rows[:, 4] == node)
     cars = list(dict.fromkeys(rows[here, 0].tolist()))
     seen = set(cars)
     cars += [c for c in sorted(pool.at_station.get(node, ())) if c not in seen]

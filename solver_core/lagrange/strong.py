@@ -57,7 +57,7 @@ def slice_stacks(eng: Engine, cap: int) -> Iterator[list[np.ndarray]]:
     mine = _spare_lock.acquire(blocking=False)
     try:
         flat = _spare[0] if mine else None
-        if not _holds(flat, eng.dtype, sum(sizes)):
+        if not _holds(flat, eng, cap):
             if mine:
                 _spare[0] = flat = None  # freed before the new one is allocated
             flat = np.empty(sum(sizes), dtype=eng.dtype)
@@ -75,15 +75,15 @@ def slice_stacks(eng: Engine, cap: int) -> Iterator[list[np.ndarray]]:
             _spare_lock.release()
 
 
-def _holds(flat: np.ndarray | None, dtype: np.dtype, size: int) -> bool:
-    """Whether the memory `flat` can hold `size` values of `dtype`."""
-    return flat is not None and flat.dtype == dtype and flat.size >= size
+def _holds(flat: np.ndarray | None, eng: Engine, cap: int) -> bool:
+    """Whether the memory `flat` can hold the cap + 1 slices of every block of `eng` (`slice_stacks`)."""
+    return flat is not None and flat.dtype == eng.dtype and flat.size * flat.itemsize >= (cap + 1) * eng.tensor_bytes
 
 
 def spare_fits(eng: Engine, cap: int) -> bool:
     """Whether `slice_stacks(eng, cap)` started now would use the spare memory (it is all or nothing:
     a spare too small or of another dtype is dropped and every slice allocated fresh)."""
-    return not _spare_lock.locked() and _holds(_spare[0], eng.dtype, (cap + 1) * sum(blk.V.size for blk in eng.blocks))
+    return not _spare_lock.locked() and _holds(_spare[0], eng, cap)
 
 
 def release_slices() -> None:

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -528,7 +529,7 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
     mips = MipSearch(eng, pool)
     n_mip = 0
 
-    backlog: list[np.ndarray] = []  # plans taken from `plans`, not yet in the pool
+    backlog: deque[np.ndarray] = deque()  # plans taken from `plans`, not yet in the pool
     per_plan = 0.0  # seconds the last plan took to add (12 ms at 1000 Irish cars, 25 ms at 2000)
 
     def fed() -> int:
@@ -541,7 +542,7 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
         new = 0
         while backlog and time.perf_counter() + per_plan < until:
             started = time.perf_counter()
-            new += pool.add(backlog.pop(0).astype(np.int64))
+            new += pool.add(backlog.popleft().astype(np.int64))
             per_plan = time.perf_counter() - started
         return new
 
@@ -607,13 +608,20 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
                                      parallel)
 
 
+def _finish_reserve(n_cars: int, start_seconds: float, time_limit: float) -> float:
+    """Seconds kept after the search's deadline: FINISH_S_FIXED + FINISH_S_PER_CAR per car, or more on
+    a machine slower now: FINISH_START_RATIO times `start_seconds`, what the start plans took (per-car
+    Python work like the finish's), up to FINISH_PROBE_SHARE of `time_limit`."""
+    fixed = FINISH_S_FIXED + FINISH_S_PER_CAR * n_cars
+    return max(fixed, min(FINISH_START_RATIO * start_seconds, FINISH_PROBE_SHARE * time_limit))
+
+
 def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmStart | None, target_gap: float,
                           max_iterations: int, search_share: float, parallel: bool | None
                           ) -> tuple[Schedule, WarmStart]:
     t0 = time.perf_counter()
     disc = Discretisation(problem)
     setups, unserved = split_cars(disc)
-    deadline = t0 + max(0.1, time_limit - FINISH_S_FIXED - FINISH_S_PER_CAR * len(setups))
     notes = [f"Lagrangian decomposition over {len(setups)} cars, energy step {problem.energy_step_kwh} kWh"]
     if not setups:
         sched = assemble_schedule(disc, [], unserved, solver="scalable",
@@ -632,9 +640,7 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
     warm_up()  # the kernels loaded first: a process's first solve must not take their loading for slowness
     started = time.perf_counter()
     _, selfish, warm_plan, kept = start_plans(disc, setups, keep)
-    # the start plans are per-car Python work like the finish's: on a machine slower now, keep more
-    finish = min(FINISH_START_RATIO * (time.perf_counter() - started), FINISH_PROBE_SHARE * time_limit)
-    deadline = min(deadline, t0 + max(0.1, time_limit - finish))
+    deadline = t0 + max(0.1, time_limit - _finish_reserve(len(setups), time.perf_counter() - started, time_limit))
     _offer(best, evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars)))
     selfish_cost = best.upper
     if warm_plan is not None:
