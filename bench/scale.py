@@ -37,6 +37,7 @@ from solver_core.lagrange.kernels import warm_up  # noqa: E402
 from solver_core.problem import Problem  # noqa: E402
 from solver_core.scenarios import SCENARIOS  # noqa: E402
 from solver_core.schedule import COST_TERMS, Mode, Schedule  # noqa: E402
+from solver_core.solvers.registry import get_solver  # noqa: E402
 
 OUT = ROOT / "bench" / "out"
 
@@ -60,11 +61,9 @@ def _queues(problem: Problem, s: Schedule) -> tuple[int, float, int]:
 def _run_one(solver: str, problem: Problem, time_limit: float) -> dict[str, Any]:
     """Solve in this process (a forked child) and summarise; peak RSS in MB of this child or of the
     process it forked (the scalable solver's local search), the larger."""
-    from solver_core.solvers.registry import solve
-
     t0 = time.perf_counter()
     opts: dict[str, Any] = {"hard_deadline": False} if solver.startswith("exact") else {}
-    s = solve(problem, solver, time_limit=time_limit, **opts)  # this child is killed by `run` on overrun
+    s = get_solver(solver)(problem, time_limit=time_limit, **opts)  # this child is killed by `run` on overrun
     wall = time.perf_counter() - t0
     viol = check_schedule(problem, s) if s.cars else []
     mx, mean_q, waits = _queues(problem, s)
@@ -137,6 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(OUT))
     args = ap.parse_args(argv)
     warm_up()  # the compiled kernels loaded once here, not inside each timed solve (as the service's worker)
+    for solver in args.solvers:  # their modules imported here too: 0.8 s for the scalable one, which each
+        get_solver(solver)  # forked solve timed before (the service's worker imports them once)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [(net, n, solver) for net in args.networks for n in args.cars for solver in args.solvers

@@ -426,15 +426,16 @@ def test_search_prices_a_wait_at_the_mean_increment_of_the_waits_ahead() -> None
 def test_a_slow_start_keeps_more_time_for_the_finish(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """On a machine slow now (here: the start plans and the schedule's assembly made slower by the
     same factor) the solve still ends within its budget: the time kept after the search's deadline
-    is at least FINISH_START_RATIO times what the start plans took. With the fixed reserve alone
-    (0.3 s + 0.6 ms per car) this solve ended past its budget and the allowance below; with it, within.
+    is at least FINISH_START_RATIO times what the start plans took (here the assembly is slowed by
+    twice their delay; measured after the deadline: 1-2.6 times their time). With the fixed reserve
+    alone this solve ends past its budget and the allowance below; with it, within.
     The bound allows 0.2 s more than the budget for the work outside the solver's own clock
     (its BLAS thread limit) on a loaded machine."""
     import time
 
     import solver_core.solvers.scalable as scalable
 
-    delay = 0.25
+    delay = 0.3
     slow_start, slow_assembly = scalable.start_plans, scalable.assemble_schedule
 
     def start_plans(*args, **kwargs):  # type: ignore[no-untyped-def]
@@ -442,12 +443,12 @@ def test_a_slow_start_keeps_more_time_for_the_finish(monkeypatch) -> None:  # ty
         return slow_start(*args, **kwargs)
 
     def assemble_schedule(*args, **kwargs):  # type: ignore[no-untyped-def]
-        time.sleep(3 * delay)
+        time.sleep(2 * delay)
         return slow_assembly(*args, **kwargs)
 
     monkeypatch.setattr(scalable, "start_plans", start_plans)
     monkeypatch.setattr(scalable, "assemble_schedule", assemble_schedule)
-    assert min(scalable.FINISH_START_RATIO * delay, scalable.FINISH_PROBE_SHARE * 4.0) > 3 * delay + 0.3
+    assert min(scalable.FINISH_START_RATIO * delay, scalable.FINISH_PROBE_SHARE * 4.0) > 2 * delay + 0.3
     p = irish(150, seed=1)
     budget = 4.0
     started = time.perf_counter()

@@ -27,7 +27,11 @@ def backward_layers(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, chc: 
     V[min(k+tau_e, H)] at l - cons_e); INF below lmin, 0 at the group's destination from its arrival
     level. Levels outside 0..L1-1 are the INF padding of V's level axis. States (k, n) with
     k < first_step[n] are left as they are: no car can be there, and a state that one can be in only
-    leads to such states (first_step[head] <= first_step[n] + tau_e)."""
+    leads to such states (first_step[head] <= first_step[n] + tau_e).
+    The group loops take `np.minimum`, not `min`: LLVM turns `best[g] = min(best[g], x)` into a
+    compare and a masked store (vmaskmovps), which this AMD EPYC executes slowly; np.minimum compiles
+    to a blend and a plain store, and the pass took 18.9 ms instead of 38.5 ms at 1000 Irish cars
+    (Sioux Falls 5.7 against 9.4, Chicago-Sketch 86 against 151; the same values bit for bit)."""
     N = V.shape[1]
     G = V.shape[3]
     Dmax = chc.shape[2] - 1
@@ -49,7 +53,7 @@ def backward_layers(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, chc: 
                     for d in range(1, min(Dmax, gain[n, l]) + 1):
                         c = chc[s, k, d]
                         for g in range(G):
-                            best[g] = min(best[g], V[k + 1, n, li + d, g] + c)
+                            best[g] = np.minimum(best[g], V[k + 1, n, li + d, g] + c)
                 for j in range(out_pad.shape[1]):
                     e = out_pad[n, j]
                     if e < 0:
@@ -59,7 +63,7 @@ def backward_layers(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, chc: 
                     lj = li - cons[e]
                     c = dc[e, k]
                     for g in range(G):
-                        best[g] = min(best[g], V[t, h, lj, g] + c)
+                        best[g] = np.minimum(best[g], V[t, h, lj, g] + c)
                 for g in range(G):
                     if n == dest[g] and l >= arr[g]:
                         best[g] = 0.0

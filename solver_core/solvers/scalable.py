@@ -124,24 +124,21 @@ FIRST_STEP = 1.0
 #: Capacity-aware primal simulations run every this many price iterations (the search does better).
 PRIMAL_EVERY = 4
 #: Seconds reserved for what follows the search: a fixed part and a part per car. After the deadline
-#: come the search child's plan coming back, its paths, and `assemble_schedule` (0.29 s at 917 Irish
-#: cars since it reads each path's arcs as lists with the garbage collector paused; 0.38-0.64 s
-#: before). Measured after the deadline in a forked child as `bench/scale.py` runs it (Irish, seed 1):
-#: 0.13-0.25 s at 461 cars, 0.34-0.50 s at 917, 0.77-0.96 s at 1830 (15 s budget); Chicago-Sketch
-#: 1.03-1.14 s at 1946. With 0.3 s + 1 ms per car, run alternately with this (twice each, two
-#: repeats): gaps at 917 cars 9.3-12.4 % against 7.3-9.9 %, at 1830 cars 11.8-13.0 % against
-#: 9.5-11.7 %; the longest walls 4.70 s (5 s) and 14.48 s (15 s). The fixed part is kept in one
-#: process too, and on short budgets it is a large share: 30 % of 1 s. It was 0.25 s for those
-#: measurements; with it, in a slow spell, the benchmark's Irish 500 car solves ended at 4.70-4.98 s.
-FINISH_S_FIXED = 0.3
-FINISH_S_PER_CAR = 6.0e-4
+#: come the search child's plan coming back, its paths, `assemble_schedule` and the state for the next
+#: tick's warm start. Measured after the deadline in a forked child with the solver imported before
+#: the fork, as `bench/scale.py` runs it since 2026-12-17 (Irish, seed 1): 0.12 s at 461 cars, 0.21-0.28
+#: s at 917, 0.42-0.68 s at 1830 (15 s budget). The benchmark's walls had included importing the
+#: solver in each forked solve (0.8 s), and the reserve had been sized under them (0.3 s + 0.6 ms per
+#: car with 5 times the start plans' time): it left 4.0-4.4 s walls at 1000 Irish cars / 5 s. With
+#: this one, 4.65-4.68 s, and 14.58-14.64 s at 2000 / 15 s.
+FINISH_S_FIXED = 0.25
+FINISH_S_PER_CAR = 3.5e-4
 #: ... and at least this many times what the start plans took in this solve: the same kind of per-car
 #: Python work as the finish, so a probe of how fast this machine is now (its speed varies by the
-#: minute: the benchmark's Irish 500 and 1000 car solves ended at 5.24-5.25 s in one run, 3.5-4.5 s
-#: in the next). Measured: after the deadline 2.4-2.7 times the start plans' time (0.14 s at 917
-#: Irish cars, 0.26 s at 1830); 5 for a margin (4 in the benchmark runs of 2026-12-14 at e70eece).
-FINISH_START_RATIO = 5.0
-#: ... but at most this share of the budget from that probe (one slow moment multiplied by 5).
+#: minute). Measured after the deadline: 0.9-2.6 times the start plans' time (0.13-0.26 s at 917 Irish
+#: cars, 0.18-0.26 s at 1830).
+FINISH_START_RATIO = 3.5
+#: ... but at most this share of the budget from that probe (one slow moment multiplied).
 FINISH_PROBE_SHARE = 0.3
 #: With the search in a child process: it stops this share of the budget before the deadline (to
 #: send its plan back), and its plan is awaited up to this share after it; then the child is killed
@@ -754,8 +751,9 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
                               objective=None, bound=best.lower, wall_seconds=wall, notes=notes)
     if sched.objective is not None and abs(sched.objective - best.upper) > 1e-6 * max(1.0, abs(best.upper)):
         raise AssertionError(f"scalable: simulated cost {best.upper} != assembled cost {sched.objective}")
+    state = _export_warm(eng, best.sim)  # in the wall time: 0.04-0.08 s at 1000-2000 cars
     sched.wall_seconds = time.perf_counter() - t0
-    return sched, _export_warm(eng, best.sim)
+    return sched, state
 
 
 def engine_from_state(problem: Problem, state: WarmStart) -> tuple[Engine, np.ndarray]:
