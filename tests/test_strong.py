@@ -249,3 +249,118 @@ def test_solver_says_why_it_did_not_run_them(data_dir, monkeypatch) -> None:  # 
                for n in s.notes)
     assert s.bound is not None and s.objective is not None and s.bound <= s.objective
     assert not check_schedule(p, s)
+
+
+def _waiting_engine() -> Engine:
+    """The congested Sioux Falls case at station prices that make cars wait (every third step dear)."""
+    eng, _ = selfish_engine(congested_sioux_falls())
+    eng.lam = np.where(np.arange(eng.H)[None, :] % 3 == 0, 40.0, -5.0) * np.ones((eng.st_all.size, 1))
+    return eng
+
+
+def _tails(eng: Engine, prices: np.ndarray) -> list[np.ndarray]:
+    return np.split(prices, np.cumsum([blk.G for blk in eng.blocks])[:-1])
+
+
+def test_tail_deficit_is_the_largest_overcharge_over_every_wait_count(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """`Engine.tail_deficits` against brute force: for each car, the most that m waits from the last
+    slice at the group's tail price can cost above their true increments, over m = 0..the steps left."""
+    eng = _waiting_engine()
+    cap, w = 2, eng.w_wait
+    rng = np.random.default_rng(5)
+    eng.w0 = rng.integers(0, 5, eng.n_cars)  # some cars enter the horizon past the cap already
+    for scale in (0.5, 1.0, 3.0, 10.0):
+        tail = _tails(eng, scale * w * (2 * cap + 1) * rng.uniform(0.5, 1.5, sum(b.G for b in eng.blocks)))
+        k, m = eng.tail_deficits(cap, tail)
+        for c in range(eng.n_cars):
+            p = float(tail[eng.block_of[c]][eng.group_of[c]])
+            s0 = max(int(eng.w0[c]), cap)
+            over = [j * p - w * ((s0 + j) ** 2 - s0**2) for j in range(eng.H - int(eng.start_step[c]) + 1)]
+            assert k[c] == pytest.approx(max(over), abs=1e-9)
+            assert over[int(m[c])] == pytest.approx(k[c], abs=1e-9)
+
+
+def test_tail_priced_values_stay_below_each_cars_exact_value(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """With a price of its own for the last slice's waits, each car's value (less its deficit) is at
+    most its value with waiting exact (cap = H), for tail prices below, at and far above the cap's
+    increment; at the cap's increment it is the value without tail prices."""
+    eng = _waiting_engine()
+    cap = 2
+    exact = eng.waited_values(eng.H, keep=False)
+    plain = eng.waited_values(cap, keep=False)
+    assert exact is not None and plain is not None
+    assert (plain[0] < exact[0] - 1e-3).any()  # the cap binds for some car
+    G = sum(b.G for b in eng.blocks)
+    at_cap = eng.waited_values(cap, keep=False, tail=_tails(eng, np.full(G, eng.w_wait * (2 * cap + 1))))
+    assert at_cap is not None and np.array_equal(at_cap[0], plain[0])
+    rng = np.random.default_rng(2)
+    lifted = 0
+    for scale in (0.3, 2.0, 5.0, 40.0):
+        tail = _tails(eng, scale * eng.w_wait * (2 * cap + 1) * rng.uniform(0.8, 1.2, G))
+        got = eng.waited_values(cap, keep=False, tail=tail)
+        assert got is not None
+        assert (got[0] <= exact[0] + VALUE_RTOL * np.abs(exact[0]) + 1e-6).all()
+        lifted += int((got[0] > plain[0] + 1e-3).sum())
+    assert lifted > 0  # some tail price lifts some car's value above the cap's
+
+
+def test_tail_subgradient_is_a_supergradient_of_the_bound(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """At fixed congestion and station prices the bound is concave in the tail prices, and
+    `tail_subgradient` from the best responses bounds it from above at other tail prices."""
+    eng = _waiting_engine()
+    cap = 2
+    G = sum(b.G for b in eng.blocks)
+    rng = np.random.default_rng(4)
+    base = eng.w_wait * (2 * cap + 1) * rng.uniform(1.0, 3.0, G)
+
+    def value(p: np.ndarray) -> tuple[float, np.ndarray]:
+        got = eng.waited_values(cap, tail=_tails(eng, p))
+        assert got is not None
+        return float(got[0].sum()), strong.tail_subgradient(eng, cap, _tails(eng, p), best_responses(
+            eng, got[1], tail=_tails(eng, p))[2])
+
+    at, g = value(base)
+    assert np.abs(g).sum() > 0
+    for _ in range(6):
+        other = base * rng.uniform(0.5, 2.0, G)
+        moved, _ = value(other)
+        assert moved <= at + float(g @ (other - base)) + 2 * VALUE_RTOL * abs(at) + 1e-6
+
+
+@pytest.mark.parametrize("make", SMALL_EXACT)
+def test_tail_priced_iterations_bound_below_the_optimum(data_dir, make, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The stronger iterations with tail prices at a small cap (2 waited steps) still bound the exact
+    optimum from below, start from the same first bound as without them and end no lower (measured,
+    30 iterations: tight_line 130.15 against 128.56, the other case 248.00 both; congested Sioux Falls
+    806.1 against 802.0)."""
+    p = make()
+    optimum = exact_optimum(p)
+    eng, rows = selfish_engine(p)
+    start = evaluate(eng, rows, np.arange(eng.n_cars))
+    center = (eng.mu.copy(), eng.lam.copy())
+    runs = {}
+    for tail in (False, True):
+        monkeypatch.setattr(strong, "TAIL_PRICES", tail)
+        runs[tail] = strong_prices(eng, center, time.perf_counter() + 30, lambda: start.cost, cap=2,
+                                   max_iterations=30)
+    assert runs[True].lower <= optimum + 1e-6 * abs(optimum)
+    assert runs[True].history[0] == pytest.approx(runs[False].history[0], rel=1e-12)
+    assert runs[True].lower >= runs[False].lower - 1e-9 * abs(runs[False].lower)
+
+
+def test_compiled_walks_with_tail_prices_match_the_python_reference(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """With tail prices the kernel's walks and `walk_waited` price a wait from the last slice alike,
+    so their decision rows agree; the prices change the walks (fewer long waits at dear tails)."""
+    eng = _waiting_engine()
+    cap = 2
+    G = sum(b.G for b in eng.blocks)
+    waits = []
+    for scale in (1.0, 6.0):
+        tail = _tails(eng, np.full(G, scale * eng.w_wait * (2 * cap + 1)))
+        got = eng.waited_values(cap, tail=tail)
+        assert got is not None
+        rows = best_responses(eng, got[1], tail=tail)
+        for a, b in zip(rows, best_responses(eng, got[1], tail=tail, reference=True), strict=True):
+            assert np.array_equal(a, b)
+        waits.append(int((rows[2][:, 2] == K_WAIT).sum()))
+    assert waits[1] < waits[0]

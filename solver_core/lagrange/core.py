@@ -336,7 +336,8 @@ class Engine:
             V[k, :, P: P + L1, :] = Vk
 
     def waited_values(self, cap: int, *, keep: bool = True, reference: bool = False, deadline: float | None = None,
-                      into: list[np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]] | None:
+                      into: list[np.ndarray] | None = None, tail: list[np.ndarray] | None = None
+                      ) -> tuple[np.ndarray, list[np.ndarray]] | None:
         """The waited-steps DP, for re-plans and bounds where waiting must be priced per path: per
         block, value tensors by waited steps s = 0..cap (absolute, W0 included), where a waiting step
         from s costs w_wait*(2s+1), the true quadratic increment, and leads to slice s+1 (slice cap
@@ -351,7 +352,10 @@ class Engine:
         unreachable from every car's start, so what they held before is never read).
         Slice s skips the first max(0, s - W) steps after each node's first step as well (W: the most
         steps any car of the block had waited at its start): a car waits at most once per step, so it
-        cannot be in slice s sooner (exact: a state a car can be in reads only such states)."""
+        cannot be in slice s sooner (exact: a state a car can be in reads only such states).
+        `tail[b]`: per group of block b, the price of a waiting step in slice cap instead of the cap's
+        increment; each car's value is then lowered by what that price can overcharge its true waiting
+        (`tail_deficits`), so it stays a lower bound on the car's cost."""
         f = self.dtype
         dc = self.drive_costs(self.mu).astype(f)
         lam_ch = self.charge_prices()
@@ -378,7 +382,8 @@ class Engine:
                         out.fill(INF)
                 else:
                     out = blk.V if s % 2 == 0 else spare  # the other one holds slice s + 1
-                price = np.full(blk.G, self.w_wait * (2 * s + 1), dtype=f)
+                price = (np.full(blk.G, self.w_wait * (2 * s + 1), dtype=f) if tail is None or s < cap
+                         else tail[b].astype(f))
                 skip = max(0, s - waited_before)
                 first = None if skip == 0 else np.minimum(self.first_step + skip, self.H)
                 self._backward_block(blk, price, dc, chc, wait_into=after, out=out,
@@ -390,7 +395,30 @@ class Engine:
                 now = time.perf_counter()
                 if deadline is not None and passes_left and now + passes_left * (now - started) > deadline:
                     return None
+        if tail is not None:
+            values -= self.tail_deficits(cap, tail)[0]
         return values, kept
+
+    def tail_deficits(self, cap: int, tail: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Per car, the most that pricing each of its waiting steps in slice cap at `tail` (its group's)
+        can charge above the true increments, K = max over m of m(p - w(2 s0 + m)) for m = 0..the steps
+        left (s0: the waited steps at which it enters slice cap, max(W0, cap)), and the m that attains
+        it (the smallest). Concave in m, so the integer maximum is next to p / 2w - s0."""
+        p = np.empty(self.n_cars)
+        for b in range(len(self.blocks)):
+            cs = self._cars_of_block[b]
+            p[cs] = tail[b][self.group_of[cs]]
+        s0 = np.maximum(self.w0, cap).astype(float)
+        left = (self.H - self.start_step).astype(float)
+        w = self.w_wait
+        if w <= 0:
+            return np.zeros(self.n_cars), np.zeros(self.n_cars)
+        m_hat = np.clip(p / (2.0 * w) - s0, 0.0, left)
+        m_lo, m_hi = np.floor(m_hat), np.ceil(m_hat)
+        k_lo, k_hi = m_lo * (p - w * (2.0 * s0 + m_lo)), m_hi * (p - w * (2.0 * s0 + m_hi))
+        m = np.where(k_hi > k_lo, m_hi, m_lo)
+        k = np.maximum(np.maximum(k_lo, k_hi), 0.0)
+        return k, np.where(k > 0, m, 0.0)
 
     # ------------------------------------------------------------------ dual value
     def car_values(self) -> np.ndarray:

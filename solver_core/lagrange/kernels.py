@@ -236,11 +236,13 @@ def waited_walk(slices: np.ndarray, P: int, cars: np.ndarray, group: np.ndarray,
                 start_level: np.ndarray, start_step: np.ndarray, w0: np.ndarray, dest: np.ndarray, arr: np.ndarray,
                 skip: np.ndarray, w_wait: float, out_pad: np.ndarray, cons: np.ndarray, lmin: int, tau: np.ndarray,
                 head: np.ndarray, dc: np.ndarray, ch_row: np.ndarray, gain: np.ndarray, cc: np.ndarray,
-                lam_ch: np.ndarray, H: int, rows: np.ndarray) -> int:  # pragma: no cover - compiled
+                lam_ch: np.ndarray, H: int, tail: np.ndarray, rows: np.ndarray) -> int:  # pragma: no cover - compiled
     """`waited.walk_waited` without a capacity (`used` None) for the `cars` of one block, into `rows`;
     returns the rows written. `slices[s]` is the block's value tensor for s waited steps; each car's
     cheapest move is chosen as `waited.best_move` does (wait first, then the out-edges in order, then
-    charges of 1, 2, ... levels; a later move only if strictly cheaper; the same float operations)."""
+    charges of 1, 2, ... levels; a later move only if strictly cheaper; the same float operations).
+    A waiting step from slice cap costs tail[group] where that array is not empty (the slices' own
+    price), else its true increment."""
     cap = slices.shape[0] - 1
     r = 0
     for i in range(cars.size):
@@ -257,7 +259,8 @@ def waited_walk(slices: np.ndarray, P: int, cars: np.ndarray, group: np.ndarray,
                 r = _record(rows, r, c, k, 4, 0, node, level)  # end of the horizon
                 break
             s = min(waited, cap)
-            best_v = w_wait * (2 * waited + 1) + np.float64(slices[min(s + 1, cap), k + 1, node, P + level, g])
+            wc = tail[g] if tail.size and waited >= cap else w_wait * (2 * waited + 1)
+            best_v = wc + np.float64(slices[min(s + 1, cap), k + 1, node, P + level, g])
             kind, arg = 2, 0  # wait
             for j in range(out_pad.shape[1]):
                 e = out_pad[node, j]
@@ -313,4 +316,4 @@ def warm_up() -> None:
                      np.zeros(1), np.zeros((0, 2)), np.zeros((0, 1), i64), np.empty((3, 6), i64))
         waited_walk(V[None], 1, one, one, one, np.ones(1, i64), one, one, one, one, np.zeros(1, np.bool_), 0.1,
                     np.full((1, 1), -1, i64), none, 0, none, none, np.zeros((0, 1)), np.full(1, -1, i64),
-                    np.zeros((1, 3), i64), np.zeros((0, 1, 1)), np.zeros((0, 1)), 1, np.empty((3, 6), i64))
+                    np.zeros((1, 3), i64), np.zeros((0, 1, 1)), np.zeros((0, 1)), 1, np.zeros(0), np.empty((3, 6), i64))

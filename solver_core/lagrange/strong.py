@@ -11,6 +11,10 @@ waited steps: 37.64k after 20 iterations, where Polyak steps are after 40), or P
 generation reaches the same bound in fewer iterations but its master LP takes seconds at 500 cars
 and more; one iteration here is one waited-steps DP and one compiled walk of every car (0.15 s at
 1000 Irish cars at 8 waited steps, 4 ms of it the walks).
+A waiting step from the last slice costs a multiplier per group (`TAIL_PRICES`), stepped with the
+others from the cap's increment; each car's value is lowered by what that price can overcharge its
+true waiting, so the bound holds at any tail price, and a dear tail prices long waits near their
+true cost without more slices.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from solver_core.lagrange.bundle import ProximalBundle
-from solver_core.lagrange.core import INF, Engine
+from solver_core.lagrange.core import INF, K_WAIT, Engine
 from solver_core.lagrange.improve import evaluate
 from solver_core.lagrange.waited import waited_rows
 
@@ -35,6 +39,17 @@ from solver_core.lagrange.waited import waited_rows
 FIRST_THETA = 0.125
 #: iterations without a better bound before the step is halved
 STALL = 3
+#: Whether a waiting step in the last slice (from `cap` waited steps on) is priced per group by a
+#: multiplier of its own (`Engine.waited_values(tail=)`), stepped with the others, instead of at the
+#: cap's increment: long waits are then priced near their true cost without more slices.
+#: Irish 1000 cars at 8 waited steps, iterations 15 / 18 / 21 from the same start: 38.02k / 38.06k /
+#: 38.16k against 37.90k / 37.91k / 37.98k (20 s: 38.37k against 38.18k; 16 waited steps reach 38.69k);
+#: Irish 2000 cars / 15 s (16 waited steps): 85.06k against 84.32k (84.5-84.9k in other runs).
+TAIL_PRICES = True
+#: The tail block's share of the first step (the bundle's step length, or the Polyak step): its first
+#: subgradient is large, and the full step sank the bound (36.3k after 22 iterations against 38.0k);
+#: 0.001-0.03 gave 38.13-38.19k.
+TAIL_STEP = 0.003
 
 
 #: The memory of the last solve's slices, kept for the next one in this process (the RHC loop's next
@@ -100,14 +115,26 @@ class StrongResult:
     history: list[float] = field(default_factory=list)  # every iteration's bound, in order
 
 
-def best_responses(eng: Engine, stacks: list[np.ndarray], *, reference: bool = False
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def best_responses(eng: Engine, stacks: list[np.ndarray], *, reference: bool = False,
+                   tail: list[np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Edge counts v (E, H), station counts U (stations, H) and decision rows (by car) of every car's
     cheapest plan along the waited-steps value tensors of each block, `stacks[b][s]` for s waited
-    steps (capacity ignored: the relaxation's own best responses; `waited.waited_rows`)."""
-    rows = waited_rows(eng, stacks, np.arange(eng.n_cars), reference=reference)
+    steps (capacity ignored: the relaxation's own best responses; `waited.waited_rows`; `tail` as
+    there)."""
+    rows = waited_rows(eng, stacks, np.arange(eng.n_cars), reference=reference, tail=tail)
     sim = evaluate(eng, rows, np.arange(eng.n_cars))
     return sim.v, sim.U, rows
+
+
+def tail_subgradient(eng: Engine, cap: int, tail: list[np.ndarray], rows: np.ndarray) -> np.ndarray:
+    """The bound's subgradient in the tail prices (flat over blocks and groups): per group, the waiting
+    steps its cars' best responses `rows` take from slice cap, less those that attain each car's
+    deficit (`Engine.tail_deficits`)."""
+    W = np.bincount(rows[rows[:, 2] == K_WAIT, 0], minlength=eng.n_cars)
+    s0 = np.maximum(eng.w0, cap)
+    taken = np.maximum(0, eng.w0 + W - s0) - eng.tail_deficits(cap, tail)[1]
+    return np.concatenate([np.bincount(eng.group_of[cs], weights=taken[cs], minlength=blk.G)
+                           for cs, blk in zip(eng._cars_of_block, eng.blocks, strict=True)])
 
 
 def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: float, target: Callable[[], float],
@@ -145,8 +172,14 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
     theta, stall = FIRST_THETA, 0
     per_iter = 0.0
     bundle: ProximalBundle | None = None
+    sizes = [blk.G for blk in eng.blocks]
+    flat_tail = np.full(sum(sizes), eng.w_wait * (2 * cap + 1)) if TAIL_PRICES and eng.w_wait > 0 else None
+
+    def tails() -> list[np.ndarray] | None:
+        return None if flat_tail is None else np.split(flat_tail, np.cumsum(sizes)[:-1])
+
     while best.iterations < max_iterations and (started := time.perf_counter()) + per_iter <= deadline:
-        waited = eng.waited_values(cap, deadline=deadline, into=stacks)
+        waited = eng.waited_values(cap, deadline=deadline, into=stacks, tail=tails())
         if waited is None:
             break  # the DP would end past the deadline
         values = waited[0]
@@ -162,21 +195,30 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
             stall += 1
             if stall >= STALL:
                 theta, stall = 0.5 * theta, 0
-        v, u, rows = best_responses(eng, stacks)
+        v, u, rows = best_responses(eng, stacks, tail=tails())
         if on_plans is not None:
             on_plans(rows)
         g_mu = v - v_star if eng.w_cong > 0 else np.zeros_like(eng.mu)
         g_lam = (u - u_star).astype(float)
-        n_mu, n_lam = float((g_mu**2).sum()), float((g_lam**2).sum())
-        if n_mu + n_lam <= 0:
+        g_tail = np.zeros(0) if flat_tail is None else tail_subgradient(eng, cap, tails(), rows)
+        n_mu, n_lam, n_tail = float((g_mu**2).sum()), float((g_lam**2).sum()), float((g_tail**2).sum())
+        if n_mu + n_lam + n_tail <= 0:
             break  # the best responses are the copies' minimisers: this bound is the relaxation's best
         gap = max(target() - lower, 1e-9)
         if method == "bundle":
+            point, grad = [eng.mu, eng.lam], [g_mu, g_lam]
+            if flat_tail is not None:
+                point, grad = [*point, flat_tail], [*grad, g_tail]
             if bundle is None:
-                bundle = ProximalBundle.start([eng.mu, eng.lam], lower, [g_mu, g_lam], FIRST_THETA * gap)
+                bundle = ProximalBundle.start(point, lower, grad, FIRST_THETA * gap)
+                if flat_tail is not None:
+                    bundle.t[2] *= TAIL_STEP
             else:
-                bundle.observe(lower, [g_mu, g_lam])
-            eng.mu, eng.lam = bundle.trial()
+                bundle.observe(lower, grad)
+            trial = bundle.trial()
+            eng.mu, eng.lam = trial[0], trial[1]
+            if flat_tail is not None:
+                flat_tail = trial[2]
             if bundle.predicted <= 1e-9 * max(1.0, abs(bundle.value)):
                 break  # the model sees no rise left: the centre is the relaxation's best bound
         else:
@@ -187,6 +229,8 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
                 eng.mu = eng.mu + (theta * gap / n_mu) * g_mu
             if n_lam > 0:
                 eng.lam = eng.lam + (theta * gap / n_lam) * g_lam
+            if flat_tail is not None and n_tail > 0:
+                flat_tail = flat_tail + (TAIL_STEP * theta * gap / n_tail) * g_tail
         now = time.perf_counter()
         per_iter = now - started if best.iterations == 1 else 0.5 * (per_iter + now - started)
     if best.prices is not None:

@@ -64,10 +64,12 @@ def best_move(eng: Engine, c: int, k: int, node: int, level: int, here: np.ndarr
 
 
 def walk_waited(sub: Engine, c: int, slices: np.ndarray, used: np.ndarray | None,
-                dc: np.ndarray | None = None, lam_ch: np.ndarray | None = None) -> np.ndarray:
+                dc: np.ndarray | None = None, lam_ch: np.ndarray | None = None,
+                tail: np.ndarray | None = None) -> np.ndarray:
     """Decision rows of car c along the waited-steps value tensors of its block (`slices[s]` for s
     waited steps), charging only where `used[station row, k]` leaves a plug (anywhere: None);
-    `dc` and `lam_ch` are the engine's priced drive and charge costs when already at hand."""
+    `dc` and `lam_ch` are the engine's priced drive and charge costs when already at hand; `tail`, the
+    price per group of a waiting step from slice cap (the slices' own), else its true increment."""
     H = sub.H
     dc = sub.drive_costs(sub.mu) if dc is None else dc
     lam_ch = sub.charge_prices() if lam_ch is None else lam_ch
@@ -86,8 +88,10 @@ def walk_waited(sub: Engine, c: int, slices: np.ndarray, used: np.ndarray | None
             rows.append((c, k, K_END, 0, node, level))
             break
         s = min(waited, cap)
-        kind, arg = best_move(sub, c, k, node, level, slices[s], slices[min(s + 1, cap)],
-                              sub.w_wait * (2 * waited + 1), dc, lam_ch, used)
+        wait_cost = (float(tail[sub.group_of[c]]) if tail is not None and waited >= cap
+                     else sub.w_wait * (2 * waited + 1))
+        kind, arg = best_move(sub, c, k, node, level, slices[s], slices[min(s + 1, cap)], wait_cost, dc, lam_ch,
+                              used)
         rows.append((c, k, kind, arg, node, level))
         if kind == K_WAIT:
             waited += 1
@@ -106,13 +110,16 @@ def walk_waited(sub: Engine, c: int, slices: np.ndarray, used: np.ndarray | None
     return np.array(rows, dtype=np.int64).reshape(-1, 6)
 
 
-def waited_rows(eng: Engine, stacks: list[np.ndarray], cars: np.ndarray, *, reference: bool = False) -> np.ndarray:
+def waited_rows(eng: Engine, stacks: list[np.ndarray], cars: np.ndarray, *, reference: bool = False,
+                tail: list[np.ndarray] | None = None) -> np.ndarray:
     """Decision rows (by car) of `cars` along their blocks' waited-steps value tensors, `stacks[b][s]`
     for s waited steps, capacity ignored: `walk_waited` for each, by the compiled kernel
-    (`kernels.waited_walk`; `reference`: by `walk_waited` itself, the kernel's cross-check)."""
+    (`kernels.waited_walk`; `reference`: by `walk_waited` itself, the kernel's cross-check). `tail[b]`:
+    the slices' price per group of a waiting step from slice cap (`Engine.waited_values`)."""
     dc, lam_ch = eng.drive_costs(eng.mu), eng.charge_prices()
     if reference:
-        parts = [walk_waited(eng, c, stacks[eng.block_of[c]], None, dc, lam_ch) for c in cars.tolist()]
+        parts = [walk_waited(eng, c, stacks[eng.block_of[c]], None, dc, lam_ch,
+                             None if tail is None else tail[eng.block_of[c]]) for c in cars.tolist()]
     else:
         parts = []
         skip = (eng.entry_edge >= 0) & (eng.entry_steps > eng.H)  # the whole horizon on the first edge
@@ -121,7 +128,8 @@ def waited_rows(eng: Engine, stacks: list[np.ndarray], cars: np.ndarray, *, refe
             buf = np.empty((mine.size * (eng.H + 2), 6), dtype=np.int64)  # at most a row a step, and the end
             n = waited_walk(stacks[b], blk.P, mine, eng.group_of, eng.start_node, eng.start_level, eng.start_step,
                             eng.w0, eng.dest, eng.arr, skip[mine], float(eng.w_wait), eng.out_pad, blk.cons,
-                            blk.lmin, eng.tau, eng.head, dc, eng.ch_row, blk.gain, blk.cc, lam_ch, eng.H, buf)
+                            blk.lmin, eng.tau, eng.head, dc, eng.ch_row, blk.gain, blk.cc, lam_ch, eng.H,
+                            np.zeros(0) if tail is None else tail[b].astype(float), buf)
             parts.append(buf[:n])
     rows = np.concatenate(parts) if parts else np.zeros((0, 6), dtype=np.int64)
     return rows[np.argsort(rows[:, 0], kind="stable")]
