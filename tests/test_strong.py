@@ -304,27 +304,43 @@ def test_tail_priced_values_stay_below_each_cars_exact_value(data_dir) -> None: 
     assert lifted > 0  # some tail price lifts some car's value above the cap's
 
 
-def test_tail_subgradient_is_a_supergradient_of_the_bound(data_dir) -> None:  # type: ignore[no-untyped-def]
-    """At fixed congestion and station prices the bound is concave in the tail prices, and
-    `tail_subgradient` from the best responses bounds it from above at other tail prices."""
+def test_tail_step_moves_towards_the_price_the_long_waits_call_for(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """`tail_step` at full damping: the price at which each group's continuous deficit maximisers wait
+    from the last slice as often as its best responses do (so, for one car, 2w(s0 + m)); at the
+    cap's increment where no car waits that long, and never below it."""
     eng = _waiting_engine()
-    cap = 2
+    cap, w = 2, eng.w_wait
+    floor = w * (2 * cap + 1)
+    got = eng.waited_values(cap)
+    assert got is not None
+    rows = best_responses(eng, got[1])[2]
+    W = np.bincount(rows[rows[:, 2] == K_WAIT, 0], minlength=eng.n_cars)
+    s0 = np.maximum(eng.w0, cap)
+    taken = np.maximum(0, eng.w0 + W - s0)
+    assert taken.sum() > 0  # some cars wait past the cap
     G = sum(b.G for b in eng.blocks)
-    rng = np.random.default_rng(4)
-    base = eng.w_wait * (2 * cap + 1) * rng.uniform(1.0, 3.0, G)
-
-    def value(p: np.ndarray) -> tuple[float, np.ndarray]:
-        got = eng.waited_values(cap, tail=_tails(eng, p))
-        assert got is not None
-        return float(got[0].sum()), strong.tail_subgradient(eng, cap, _tails(eng, p), best_responses(
-            eng, got[1], tail=_tails(eng, p))[2])
-
-    at, g = value(base)
-    assert np.abs(g).sum() > 0
-    for _ in range(6):
-        other = base * rng.uniform(0.5, 2.0, G)
-        moved, _ = value(other)
-        assert moved <= at + float(g @ (other - base)) + 2 * VALUE_RTOL * abs(at) + 1e-6
+    for damp in (1.0, 0.5):
+        monkeypatch.setattr(strong, "TAIL_DAMP", damp)
+        start = np.full(G, 3 * floor)
+        moved = strong.tail_step(eng, cap, start, rows)
+        assert (moved >= floor - 1e-12).all()
+        if damp == 1.0:
+            full = moved
+        else:
+            assert np.allclose(moved, np.maximum(floor, 0.5 * (start + full)))
+    offset = np.cumsum([0] + [b.G for b in eng.blocks])[:-1]
+    gid = offset[eng.block_of] + eng.group_of
+    left = eng.H - eng.start_step
+    for g in range(G):
+        cars = np.flatnonzero(gid == g)
+        want = taken[cars].sum()
+        if want == 0:
+            assert full[g] == pytest.approx(floor)
+        else:
+            reached = np.clip(full[g] / (2 * w) - s0[cars], 0, left[cars]).sum()
+            assert reached == pytest.approx(want, rel=1e-6)
+            if cars.size == 1:
+                assert full[g] == pytest.approx(2 * w * (s0[cars[0]] + want), rel=1e-6)
 
 
 @pytest.mark.parametrize("make", SMALL_EXACT)

@@ -11,10 +11,10 @@ waited steps: 37.64k after 20 iterations, where Polyak steps are after 40), or P
 generation reaches the same bound in fewer iterations but its master LP takes seconds at 500 cars
 and more; one iteration here is one waited-steps DP and one compiled walk of every car (0.15 s at
 1000 Irish cars at 8 waited steps, 4 ms of it the walks).
-A waiting step from the last slice costs a multiplier per group (`TAIL_PRICES`), stepped with the
-others from the cap's increment; each car's value is lowered by what that price can overcharge its
-true waiting, so the bound holds at any tail price, and a dear tail prices long waits near their
-true cost without more slices.
+A waiting step from the last slice costs a multiplier per group (`TAIL_PRICES`), moved after each
+iteration from the cap's increment towards what the best responses' long waits call for; each
+car's value is lowered by what that price can overcharge its true waiting, so the bound holds at
+any tail price, and a dear tail prices long waits near their true cost without more slices.
 """
 
 from __future__ import annotations
@@ -40,16 +40,18 @@ FIRST_THETA = 0.125
 #: iterations without a better bound before the step is halved
 STALL = 3
 #: Whether a waiting step in the last slice (from `cap` waited steps on) is priced per group by a
-#: multiplier of its own (`Engine.waited_values(tail=)`), stepped with the others, instead of at the
-#: cap's increment: long waits are then priced near their true cost without more slices.
-#: Irish 1000 cars at 8 waited steps, iterations 15 / 18 / 21 from the same start: 38.02k / 38.06k /
-#: 38.16k against 37.90k / 37.91k / 37.98k (20 s: 38.37k against 38.18k; 16 waited steps reach 38.69k);
-#: Irish 2000 cars / 15 s (16 waited steps): 85.06k against 84.32k (84.5-84.9k in other runs).
+#: multiplier of its own (`Engine.waited_values(tail=)`, moved by `tail_step` after each iteration)
+#: instead of at the cap's increment: long waits are then priced near their true cost without more
+#: slices. Irish 1000 cars at 8 waited steps, iterations 15 / 18 / 21 from the same start: 38.04k /
+#: 38.06k / 38.15k against 37.90k / 37.91k / 37.98k (20 s: 38.38k against 38.18k; 16 waited steps
+#: without them reach 38.69k); at 10 waited steps 38.13k / 38.16k against 38.04k / 38.06k. Irish
+#: 2000 cars at 16 waited steps, 30 iterations: 84.19k against 84.09k (the cap binds less there).
 TAIL_PRICES = True
-#: The tail block's share of the first step (the bundle's step length, or the Polyak step): its first
-#: subgradient is large, and the full step sank the bound (36.3k after 22 iterations against 38.0k);
-#: 0.001-0.03 gave 38.13-38.19k.
-TAIL_STEP = 0.003
+#: The share of the way to the price its cars' plans call for that a tail price moves each iteration.
+#: Stepped with the bundle instead (as a third block of prices), the first steps were too long (the
+#: first subgradient is small: few cars wait past the cap at the start) and the bound sank at 10
+#: waited steps (36.97k after 14 iterations against 38.13k); 0.25 and 0.5 gave the same bounds.
+TAIL_DAMP = 0.5
 
 
 #: The memory of the last solve's slices, kept for the next one in this process (the RHC loop's next
@@ -126,15 +128,28 @@ def best_responses(eng: Engine, stacks: list[np.ndarray], *, reference: bool = F
     return sim.v, sim.U, rows
 
 
-def tail_subgradient(eng: Engine, cap: int, tail: list[np.ndarray], rows: np.ndarray) -> np.ndarray:
-    """The bound's subgradient in the tail prices (flat over blocks and groups): per group, the waiting
-    steps its cars' best responses `rows` take from slice cap, less those that attain each car's
-    deficit (`Engine.tail_deficits`)."""
+def tail_step(eng: Engine, cap: int, flat_tail: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Each group's tail price moved TAIL_DAMP of the way to the price at which its cars' deficit
+    maximisers (`Engine.tail_deficits`, continuous) take as many waits from slice cap as their best
+    responses `rows` do, the most its share of the bound can be were those plans kept; never below the
+    cap's increment, where no value rises."""
+    w = eng.w_wait
+    floor = w * (2 * cap + 1)
     W = np.bincount(rows[rows[:, 2] == K_WAIT, 0], minlength=eng.n_cars)
-    s0 = np.maximum(eng.w0, cap)
-    taken = np.maximum(0, eng.w0 + W - s0) - eng.tail_deficits(cap, tail)[1]
-    return np.concatenate([np.bincount(eng.group_of[cs], weights=taken[cs], minlength=blk.G)
-                           for cs, blk in zip(eng._cars_of_block, eng.blocks, strict=True)])
+    s0 = np.maximum(eng.w0, cap).astype(float)
+    left = (eng.H - eng.start_step).astype(float)
+    taken = np.maximum(0.0, eng.w0 + W - s0)
+    offset = np.cumsum([0] + [blk.G for blk in eng.blocks])[:-1]
+    gid = offset[eng.block_of] + eng.group_of  # each car's entry in flat_tail
+    want = np.bincount(gid, weights=taken, minlength=flat_tail.size)
+    lo = np.full(flat_tail.size, floor)
+    hi = np.full(flat_tail.size, floor + 2.0 * w * float((s0 + left).max(initial=0.0)))
+    for _ in range(40):  # bisection: the continuous maximisers' waits rise with the price
+        mid = 0.5 * (lo + hi)
+        got = np.bincount(gid, weights=np.clip(mid[gid] / (2.0 * w) - s0, 0.0, left), minlength=flat_tail.size)
+        short = got < want
+        lo, hi = np.where(short, mid, lo), np.where(short, hi, mid)
+    return np.maximum(floor, flat_tail + TAIL_DAMP * (hi - flat_tail))
 
 
 def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: float, target: Callable[[], float],
@@ -200,25 +215,18 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
             on_plans(rows)
         g_mu = v - v_star if eng.w_cong > 0 else np.zeros_like(eng.mu)
         g_lam = (u - u_star).astype(float)
-        g_tail = np.zeros(0) if flat_tail is None else tail_subgradient(eng, cap, tails(), rows)
-        n_mu, n_lam, n_tail = float((g_mu**2).sum()), float((g_lam**2).sum()), float((g_tail**2).sum())
-        if n_mu + n_lam + n_tail <= 0:
+        n_mu, n_lam = float((g_mu**2).sum()), float((g_lam**2).sum())
+        if n_mu + n_lam <= 0:
             break  # the best responses are the copies' minimisers: this bound is the relaxation's best
+        if flat_tail is not None:
+            flat_tail = tail_step(eng, cap, flat_tail, rows)
         gap = max(target() - lower, 1e-9)
         if method == "bundle":
-            point, grad = [eng.mu, eng.lam], [g_mu, g_lam]
-            if flat_tail is not None:
-                point, grad = [*point, flat_tail], [*grad, g_tail]
             if bundle is None:
-                bundle = ProximalBundle.start(point, lower, grad, FIRST_THETA * gap)
-                if flat_tail is not None:
-                    bundle.t[2] *= TAIL_STEP
+                bundle = ProximalBundle.start([eng.mu, eng.lam], lower, [g_mu, g_lam], FIRST_THETA * gap)
             else:
-                bundle.observe(lower, grad)
-            trial = bundle.trial()
-            eng.mu, eng.lam = trial[0], trial[1]
-            if flat_tail is not None:
-                flat_tail = trial[2]
+                bundle.observe(lower, [g_mu, g_lam])
+            eng.mu, eng.lam = bundle.trial()
             if bundle.predicted <= 1e-9 * max(1.0, abs(bundle.value)):
                 break  # the model sees no rise left: the centre is the relaxation's best bound
         else:
@@ -229,8 +237,6 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
                 eng.mu = eng.mu + (theta * gap / n_mu) * g_mu
             if n_lam > 0:
                 eng.lam = eng.lam + (theta * gap / n_lam) * g_lam
-            if flat_tail is not None and n_tail > 0:
-                flat_tail = flat_tail + (TAIL_STEP * theta * gap / n_tail) * g_tail
         now = time.perf_counter()
         per_iter = now - started if best.iterations == 1 else 0.5 * (per_iter + now - started)
     if best.prices is not None:
