@@ -1,4 +1,5 @@
-"""The local search alone, from the selfish start: the plan cost it reaches, for waiting prices.
+"""The local search alone, from the selfish start or from a plan of the price iterations: the plan
+cost it reaches, for waiting prices.
 
 The scalable solver's plan comes from its local search (`solver_core.solvers.scalable._search`: one
 sweep of destination batches, then sweeps of station batches and destination batches in turn, ruin
@@ -10,7 +11,14 @@ of it, for each `--wait-ahead` value, and prints a table: the plan cost reached 
 waiting car-steps of the longer one. Values are run in turn for each seed, so a machine that drifts
 affects them alike.
 
+With `--walk-after K ...` the search also starts from the plan within capacity that the stronger
+price iterations' slices give after K of them (`waited.capacity_walk`, from the selfish plan's prices
+as the solver starts them, at STRONG_PREFERRED_CAP waited steps); the table gives the seconds those
+K iterations took. That plan is dearer than the selfish one's first sweep, but the search from it
+ends cheaper (docs/scalable.md).
+
     .venv/bin/python bench/search.py --networks irish --cars 1000 --seconds 4 --seeds 1 2 3 --wait-ahead 0 6
+    .venv/bin/python bench/search.py --cars 1000 --seconds 3 --seeds 1 --wait-ahead 6 --walk-after 5 9 16
 """
 
 from __future__ import annotations
@@ -30,9 +38,11 @@ from solver_core.discretise import Discretisation  # noqa: E402
 from solver_core.lagrange.core import Engine, SimResult  # noqa: E402
 from solver_core.lagrange.improve import evaluate, never, plan_rows  # noqa: E402
 from solver_core.lagrange.kernels import warm_up  # noqa: E402
+from solver_core.lagrange.strong import slice_stacks, strong_prices  # noqa: E402
+from solver_core.lagrange.waited import capacity_walk  # noqa: E402
 from solver_core.scenarios import SCENARIOS  # noqa: E402
 from solver_core.solvers.common import split_cars  # noqa: E402
-from solver_core.solvers.scalable import _search  # noqa: E402
+from solver_core.solvers.scalable import STRONG_PREFERRED_CAP, _init_prices_from, _search  # noqa: E402
 from solver_core.solvers.selfish import start_plans  # noqa: E402
 
 
@@ -40,6 +50,20 @@ def search(eng: Engine, start: SimResult, seconds: float) -> SimResult:
     """The solver's local search from `start` for `seconds` (the plan it ends with, priced)."""
     rows, *_ = _search(eng, start, time.perf_counter() + seconds, never, last=True)
     return evaluate(eng, rows, np.arange(eng.n_cars))
+
+
+def walk_start(eng: Engine, selfish: SimResult, iterations: int) -> tuple[SimResult, float]:
+    """The plan within capacity of the stronger price iterations' slices after `iterations` of them
+    from the prices the solver starts them at, priced, and the seconds the iterations took."""
+    _init_prices_from(eng, selfish)
+    started = time.perf_counter()
+    strong_prices(eng, (eng.mu.copy(), eng.lam.copy()), started + 600.0, lambda: selfish.cost,
+                  cap=STRONG_PREFERRED_CAP, max_iterations=iterations)
+    seconds = time.perf_counter() - started
+    with slice_stacks(eng, STRONG_PREFERRED_CAP) as stacks:  # at the prices of their best bound
+        eng.waited_values(STRONG_PREFERRED_CAP, into=stacks)
+        rows = capacity_walk(eng, stacks)
+    return evaluate(eng, rows, np.arange(eng.n_cars)), seconds
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -50,11 +74,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=4.0, help="search time per run")
     ap.add_argument("--wait-ahead", nargs="+", type=float, default=[0.0, improve_module.WAIT_AHEAD],
                     help="waited steps ahead the waiting price is taken at (0: the next wait's increment)")
+    ap.add_argument("--walk-after", nargs="*", type=int, default=[],
+                    help="also start from the stronger price iterations' plan after this many of them")
     args = ap.parse_args(argv)
     warm_up()
-    print(f"| network | cars | seed | wait ahead | start | cost in {args.seconds / 2:g} s | cost in {args.seconds:g} s "
-          f"| waiting car-steps |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(f"| network | cars | seed | wait ahead | start | start cost | cost in {args.seconds / 2:g} s "
+          f"| cost in {args.seconds:g} s | waiting car-steps |")
+    print("|---|---|---|---|---|---|---|---|---|")
     default = improve_module.WAIT_AHEAD
     try:
         for network in args.networks:
@@ -65,13 +91,18 @@ def main(argv: list[str] | None = None) -> int:
                     setups, _ = split_cars(disc)
                     eng = Engine(disc, setups)
                     _, selfish, _, _ = start_plans(disc, setups, {})
-                    start = evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars))
-                    for ahead in args.wait_ahead:
-                        improve_module.WAIT_AHEAD = ahead
-                        half = search(eng, start, args.seconds / 2)
-                        whole = search(eng, start, args.seconds)
-                        print(f"| {network} | {eng.n_cars} | {seed} | {ahead:g} | {start.cost:.0f} | {half.cost:.0f} | "
-                              f"{whole.cost:.0f} | {int(whole.W.sum())} |", flush=True)
+                    first = evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars))
+                    starts = [("selfish", first)]
+                    for k in args.walk_after:
+                        plan, took = walk_start(eng, first, k)
+                        starts.append((f"walk after {k} ({took:.1f} s)", plan))
+                    for label, start in starts:
+                        for ahead in args.wait_ahead:
+                            improve_module.WAIT_AHEAD = ahead
+                            half = search(eng, start, args.seconds / 2)
+                            whole = search(eng, start, args.seconds)
+                            print(f"| {network} | {eng.n_cars} | {seed} | {ahead:g} | {label} | {start.cost:.0f} | "
+                                  f"{half.cost:.0f} | {whole.cost:.0f} | {int(whole.W.sum())} |", flush=True)
     finally:
         improve_module.WAIT_AHEAD = default
     return 0

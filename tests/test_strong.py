@@ -380,3 +380,33 @@ def test_compiled_walks_with_tail_prices_match_the_python_reference(data_dir) ->
             assert np.array_equal(a, b)
         waits.append(int((rows[2][:, 2] == K_WAIT).sum()))
     assert waits[1] < waits[0]
+
+
+def test_capacity_walk_gives_a_valid_plan_where_the_relaxation_overfills_stations(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """`waited.capacity_walk` at prices whose best responses charge more cars at a station than it
+    has plugs: the plan keeps every station within capacity, prices to the cost the schedule built
+    from it states, and passes the plan checker."""
+    from solver_core.lagrange.assemble import car_paths
+    from solver_core.lagrange.waited import capacity_walk
+    from solver_core.plan import assemble_schedule
+    from solver_core.schedule import Status, TerminationCondition
+    from solver_core.solvers.common import split_cars
+
+    p = congested_sioux_falls()
+    eng, _ = selfish_engine(p)
+    eng.lam = np.full_like(eng.lam, -20.0)  # plugs look cheap everywhere: the relaxation crowds them
+    cap = 3
+    got = eng.waited_values(cap)
+    assert got is not None
+    over = best_responses(eng, got[1])[1] - eng.S_all[:, None]
+    assert over.max() > 0
+    rows = capacity_walk(eng, got[1])
+    plan = evaluate(eng, rows, np.arange(eng.n_cars))
+    assert (plan.U - eng.S_all[:, None]).max() <= 0
+    assert set(rows[:, 0].tolist()) <= set(range(eng.n_cars))
+    _, unserved = split_cars(eng.disc)
+    s = assemble_schedule(eng.disc, car_paths(eng, plan), unserved, solver="test",
+                          status=Status(TerminationCondition.FEASIBLE, "capacity walk"), objective=None, bound=None,
+                          wall_seconds=0.0, notes=[])
+    assert check_schedule(p, s) == []
+    assert s.objective == pytest.approx(plan.cost, rel=1e-9)

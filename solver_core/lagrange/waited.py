@@ -135,6 +135,18 @@ def waited_rows(eng: Engine, stacks: list[np.ndarray], cars: np.ndarray, *, refe
     return rows[np.argsort(rows[:, 0], kind="stable")]
 
 
+def capacity_walk(eng: Engine, stacks: list[np.ndarray]) -> np.ndarray:
+    """A plan within capacity from the waited-steps slices `stacks` at the engine's prices: the cars
+    walked one after another in order of their start step, each charging only where those before it
+    left a plug, waiting at its true increment. Dearer than the search's plans, but the search from
+    it reaches cheaper ones than from the selfish plan (`solvers/scalable.py`, RESTART_ITERATION)."""
+    dc, lam_ch = eng.drive_costs(eng.mu), eng.charge_prices()
+    used = np.zeros((eng.st_all.size, eng.H), dtype=np.int64)
+    parts = [walk_waited(eng, c, stacks[eng.block_of[c]], used, dc, lam_ch)
+             for c in np.argsort(eng.start_step, kind="stable").tolist()]
+    return np.concatenate(parts) if parts else np.zeros((0, 6), dtype=np.int64)
+
+
 def _reinsert(eng: Engine, cur: SimResult, rows: np.ndarray, order: np.ndarray,
               cap: int) -> tuple[SimResult, np.ndarray]:
     """`cur` with the cars of `order` removed and put back one by one, each by its waited DP against

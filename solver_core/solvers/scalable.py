@@ -130,14 +130,15 @@ PRIMAL_EVERY = 4
 #: s at 917, 0.42-0.68 s at 1830 (15 s budget). The benchmark's walls had included importing the
 #: solver in each forked solve (0.8 s), and the reserve had been sized under them (0.3 s + 0.6 ms per
 #: car with 5 times the start plans' time): it left 4.0-4.4 s walls at 1000 Irish cars / 5 s. With
-#: this one, 4.65-4.68 s, and 14.58-14.64 s at 2000 / 15 s.
+#: 0.35 ms per car and 3.5 times, 4.65-4.68 s, and 14.58-14.64 s at 2000 / 15 s, but later in a slower
+#: spell 15.06-15.14 s twice in ten solves at 2000 cars (0.72 s after the deadline); hence 0.45 ms.
 FINISH_S_FIXED = 0.25
-FINISH_S_PER_CAR = 3.5e-4
+FINISH_S_PER_CAR = 4.5e-4
 #: ... and at least this many times what the start plans took in this solve: the same kind of per-car
 #: Python work as the finish, so a probe of how fast this machine is now (its speed varies by the
 #: minute). Measured after the deadline: 0.9-2.6 times the start plans' time (0.13-0.26 s at 917 Irish
-#: cars, 0.18-0.26 s at 1830).
-FINISH_START_RATIO = 3.5
+#: cars, 0.18-0.30 s at 1830).
+FINISH_START_RATIO = 4.0
 #: ... but at most this share of the budget from that probe (one slow moment multiplied).
 FINISH_PROBE_SHARE = 0.3
 #: With the search in a child process: it stops this share of the budget before the deadline (to
