@@ -403,7 +403,8 @@ class Engine:
         """Per car, the most that pricing each of its waiting steps in slice cap at `tail` (its group's)
         can charge above the true increments, K = max over m of m(p - w(2 s0 + m)) for m = 0..the steps
         left (s0: the waited steps at which it enters slice cap, max(W0, cap)), and the m that attains
-        it (the smallest). Concave in m, so the integer maximum is next to p / 2w - s0."""
+        it (the smallest). Concave in m, so the integer maximum is next to p / 2w - s0. (The DP charges
+        p rounded to the tensors' dtype, as every price: `lower_bound`'s margin covers the rounding.)"""
         p = np.empty(self.n_cars)
         for b in range(len(self.blocks)):
             cs = self._cars_of_block[b]

@@ -119,7 +119,8 @@ def waited_rows(eng: Engine, stacks: list[np.ndarray], cars: np.ndarray, *, refe
     dc, lam_ch = eng.drive_costs(eng.mu), eng.charge_prices()
     if reference:
         parts = [walk_waited(eng, c, stacks[eng.block_of[c]], None, dc, lam_ch,
-                             None if tail is None else tail[eng.block_of[c]]) for c in cars.tolist()]
+                             None if tail is None else tail[eng.block_of[c]].astype(eng.dtype).astype(float))
+                 for c in cars.tolist()]
     else:
         parts = []
         skip = (eng.entry_edge >= 0) & (eng.entry_steps > eng.H)  # the whole horizon on the first edge
@@ -129,7 +130,7 @@ def waited_rows(eng: Engine, stacks: list[np.ndarray], cars: np.ndarray, *, refe
             n = waited_walk(stacks[b], blk.P, mine, eng.group_of, eng.start_node, eng.start_level, eng.start_step,
                             eng.w0, eng.dest, eng.arr, skip[mine], float(eng.w_wait), eng.out_pad, blk.cons,
                             blk.lmin, eng.tau, eng.head, dc, eng.ch_row, blk.gain, blk.cc, lam_ch, eng.H,
-                            np.zeros(0) if tail is None else tail[b].astype(float), buf)
+                            np.zeros(0) if tail is None else tail[b].astype(eng.dtype).astype(float), buf)
             parts.append(buf[:n])
     rows = np.concatenate(parts) if parts else np.zeros((0, 6), dtype=np.int64)
     return rows[np.argsort(rows[:, 0], kind="stable")]
