@@ -131,14 +131,18 @@ PRIMAL_EVERY = 4
 #: solver in each forked solve (0.8 s), and the reserve had been sized under them (0.3 s + 0.6 ms per
 #: car with 5 times the start plans' time): it left 4.0-4.4 s walls at 1000 Irish cars / 5 s. With
 #: 0.35 ms per car and 3.5 times, 4.65-4.68 s, and 14.58-14.64 s at 2000 / 15 s, but later in a slower
-#: spell 15.06-15.14 s twice in ten solves at 2000 cars (0.72 s after the deadline); hence 0.45 ms.
+#: spell 15.06-15.14 s twice in ten solves at 2000 cars; with 0.45 ms and 4 times, the benchmark's
+#: 2000-car solves took 15.05-15.24 s in a slower spell still, where 0.94-1.03 s came after the
+#: deadline at 1830 Irish cars (`assemble_schedule` 0.65-0.73 s of it, twice its usual time, and
+#: 3.4-5.1 times the start plans' time): hence 0.6 ms per car and 5 times, the values before the
+#: benchmark's walls lost their import time.
 FINISH_S_FIXED = 0.25
-FINISH_S_PER_CAR = 4.5e-4
+FINISH_S_PER_CAR = 6.0e-4
 #: ... and at least this many times what the start plans took in this solve: the same kind of per-car
 #: Python work as the finish, so a probe of how fast this machine is now (its speed varies by the
 #: minute). Measured after the deadline: 0.9-2.6 times the start plans' time (0.13-0.26 s at 917 Irish
-#: cars, 0.18-0.30 s at 1830).
-FINISH_START_RATIO = 4.0
+#: cars, 0.18-0.30 s at 1830; 3.4-5.1 in the slow spell above).
+FINISH_START_RATIO = 5.0
 #: ... but at most this share of the budget from that probe (one slow moment multiplied).
 FINISH_PROBE_SHARE = 0.3
 #: With the search in a child process: it stops this share of the budget before the deadline (to
