@@ -12,10 +12,11 @@ waiting car-steps of the longer one. Values are run in turn for each seed, so a 
 affects them alike.
 
 With `--walk-after K ...` the search also starts from the plan within capacity that the stronger
-price iterations' slices give after K of them (`waited.capacity_walk`, from the selfish plan's prices
-as the solver starts them, at STRONG_PREFERRED_CAP waited steps); the table gives the seconds those
-K iterations took. That plan is dearer than the selfish one's first sweep, but the search from it
-ends cheaper (docs/scalable.md).
+price iterations' slices give after K of them (`waited.capacity_walk`, at STRONG_PREFERRED_CAP waited
+steps, from prices set from the selfish plan: the solver starts them from its ordinary iterations'
+instead); the table gives the seconds those K iterations took (not the last DP and the walk). That
+plan is dearer than the selfish one's first sweep, but the search from it ends cheaper
+(docs/scalable.md).
 
     .venv/bin/python bench/search.py --networks irish --cars 1000 --seconds 4 --seeds 1 2 3 --wait-ahead 0 6
     .venv/bin/python bench/search.py --cars 1000 --seconds 3 --seeds 1 --wait-ahead 6 --walk-after 5 9 16

@@ -424,8 +424,8 @@ def test_search_prices_a_wait_at_the_mean_increment_of_the_waits_ahead() -> None
 
 
 def test_a_slow_start_keeps_more_time_for_the_finish(monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    """On a machine slow now (here: the start plans and the schedule's assembly made slower by the
-    same factor) the solve still ends within its budget: the time kept after the search's deadline
+    """On a machine slow now (here: the start plans and the schedule's assembly made slower) the
+    solve still ends within its budget: the time kept after the search's deadline
     is at least FINISH_START_RATIO times what the start plans took (here the assembly is slowed by
     twice their delay; measured after the deadline: 1-2.6 times their time). With the fixed reserve
     alone this solve ends past its budget and the allowance below; with it, within.

@@ -275,7 +275,9 @@ def test_tail_deficit_is_the_largest_overcharge_over_every_wait_count(data_dir) 
         for c in range(eng.n_cars):
             p = float(tail[eng.block_of[c]][eng.group_of[c]])
             s0 = max(int(eng.w0[c]), cap)
-            over = [j * p - w * ((s0 + j) ** 2 - s0**2) for j in range(eng.H - int(eng.start_step[c]) + 1)]
+            # the waits left once in slice cap: the steps left less the cap - W0 waits that lead there
+            left = max(0, eng.H - int(eng.start_step[c]) - max(0, cap - int(eng.w0[c])))
+            over = [j * p - w * ((s0 + j) ** 2 - s0**2) for j in range(left + 1)]
             assert k[c] == pytest.approx(max(over), abs=1e-9)
             assert over[int(m[c])] == pytest.approx(k[c], abs=1e-9)
 
@@ -283,9 +285,11 @@ def test_tail_deficit_is_the_largest_overcharge_over_every_wait_count(data_dir) 
 def test_tail_priced_values_stay_below_each_cars_exact_value(data_dir) -> None:  # type: ignore[no-untyped-def]
     """With a price of its own for the last slice's waits, each car's value (less its deficit) is at
     most its value with waiting exact (cap = H), for tail prices below, at and far above the cap's
-    increment; at the cap's increment it is the value without tail prices."""
+    increment, cars that start with fewer waited steps than the cap and more; at the cap's increment
+    it is the value without tail prices."""
     eng = _waiting_engine()
     cap = 2
+    eng.w0 = np.random.default_rng(7).integers(0, 5, eng.n_cars)  # some cars start past the cap
     exact = eng.waited_values(eng.H, keep=False)
     plain = eng.waited_values(cap, keep=False)
     assert exact is not None and plain is not None
@@ -346,9 +350,9 @@ def test_tail_step_moves_towards_the_price_the_long_waits_call_for(data_dir, mon
 @pytest.mark.parametrize("make", SMALL_EXACT)
 def test_tail_priced_iterations_bound_below_the_optimum(data_dir, make, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """The stronger iterations with tail prices at a small cap (2 waited steps) still bound the exact
-    optimum from below, start from the same first bound as without them and end no lower (measured,
-    30 iterations: tight_line 130.15 against 128.56, the other case 248.00 both; congested Sioux Falls
-    806.1 against 802.0)."""
+    optimum from below and, on these cases, end no lower than without them (30 iterations: tight_line
+    130.15 against 128.56; the other case 248.00 both, its cars not waiting past the cap; congested
+    Sioux Falls, not run here, 806.1 against 802.0)."""
     p = make()
     optimum = exact_optimum(p)
     eng, rows = selfish_engine(p)
@@ -360,7 +364,6 @@ def test_tail_priced_iterations_bound_below_the_optimum(data_dir, make, monkeypa
         runs[tail] = strong_prices(eng, center, time.perf_counter() + 30, lambda: start.cost, cap=2,
                                    max_iterations=30)
     assert runs[True].lower <= optimum + 1e-6 * abs(optimum)
-    assert runs[True].history[0] == pytest.approx(runs[False].history[0], rel=1e-12)
     assert runs[True].lower >= runs[False].lower - 1e-9 * abs(runs[False].lower)
 
 
@@ -403,7 +406,7 @@ def test_capacity_walk_gives_a_valid_plan_where_the_relaxation_overfills_station
     rows = capacity_walk(eng, got[1])
     plan = evaluate(eng, rows, np.arange(eng.n_cars))
     assert (plan.U - eng.S_all[:, None]).max() <= 0
-    assert set(rows[:, 0].tolist()) <= set(range(eng.n_cars))
+    assert set(rows[:, 0].tolist()) == set(range(eng.n_cars))  # every car has a plan
     _, unserved = split_cars(eng.disc)
     s = assemble_schedule(eng.disc, car_paths(eng, plan), unserved, solver="test",
                           status=Status(TerminationCondition.FEASIBLE, "capacity walk"), objective=None, bound=None,

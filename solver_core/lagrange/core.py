@@ -396,21 +396,25 @@ class Engine:
                 if deadline is not None and passes_left and now + passes_left * (now - started) > deadline:
                     return None
         if tail is not None:
-            values -= self.tail_deficits(cap, tail)[0]
+            # `lower_bound`'s rounding margin is a share of |value| and must stay that of the DP's own
+            # value: lowering by (1 + 2 VALUE_RTOL) K keeps it (|V| <= |V - cK| + cK, c <= 2)
+            values -= (1.0 + 2.0 * VALUE_RTOL) * self.tail_deficits(cap, tail)[0]
         return values, kept
 
     def tail_deficits(self, cap: int, tail: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """Per car, the most that pricing each of its waiting steps in slice cap at `tail` (its group's)
-        can charge above the true increments, K = max over m of m(p - w(2 s0 + m)) for m = 0..the steps
-        left (s0: the waited steps at which it enters slice cap, max(W0, cap)), and the m that attains
-        it (the smallest). Concave in m, so the integer maximum is next to p / 2w - s0. (The DP charges
-        p rounded to the tensors' dtype, as every price: `lower_bound`'s margin covers the rounding.)"""
+        can charge above the true increments, K = max over m of m(p - w(2 s0 + m)), and the m that
+        attains it (the smallest). m waits from slice cap cost m p in the DP and w((s0 + m)^2 - s0^2)
+        truly, s0 = max(W0, cap) being the waited steps at which the car enters slice cap (at once where
+        W0 >= cap); m runs over 0..the steps left after the cap - W0 waits that take it there. Concave in
+        m, so the integer maximum is next to p / 2w - s0. The DP charges p rounded to the tensors' dtype,
+        one more rounding of 6e-8 per step of the path, which VALUE_RTOL's 2H roundings cover."""
         p = np.empty(self.n_cars)
         for b in range(len(self.blocks)):
             cs = self._cars_of_block[b]
             p[cs] = tail[b][self.group_of[cs]]
         s0 = np.maximum(self.w0, cap).astype(float)
-        left = (self.H - self.start_step).astype(float)
+        left = np.maximum(0, self.H - self.start_step - np.maximum(0, cap - self.w0)).astype(float)
         w = self.w_wait
         if w <= 0:
             return np.zeros(self.n_cars), np.zeros(self.n_cars)

@@ -140,7 +140,7 @@ def capacity_walk(eng: Engine, stacks: list[np.ndarray]) -> np.ndarray:
     """A plan within capacity from the waited-steps slices `stacks` at the engine's prices: the cars
     walked one after another in order of their start step, each charging only where those before it
     left a plug, waiting at its true increment. Dearer than the search's plans, but the search from
-    it reaches cheaper ones than from the selfish plan (`solvers/scalable.py`, RESTART_ITERATION)."""
+    it reaches cheaper ones than from the selfish plan (`bench/search.py --walk-after`)."""
     dc, lam_ch = eng.drive_costs(eng.mu), eng.charge_prices()
     used = np.zeros((eng.st_all.size, eng.H), dtype=np.int64)
     parts = [walk_waited(eng, c, stacks[eng.block_of[c]], used, dc, lam_ch)

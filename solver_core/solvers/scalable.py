@@ -134,8 +134,8 @@ PRIMAL_EVERY = 4
 #: spell 15.06-15.14 s twice in ten solves at 2000 cars; with 0.45 ms and 4 times, the benchmark's
 #: 2000-car solves took 15.05-15.24 s in a slower spell still, where 0.94-1.03 s came after the
 #: deadline at 1830 Irish cars (`assemble_schedule` 0.65-0.73 s of it, twice its usual time, and
-#: 3.4-5.1 times the start plans' time): hence 0.6 ms per car and 5 times, the values before the
-#: benchmark's walls lost their import time.
+#: 3.4-5.1 times the start plans' time): hence 0.6 ms per car and 5 times again (the fixed part was
+#: 0.3 s before); at 1830 cars that keeps 1.35 s, against the 1.03 s measured there.
 FINISH_S_FIXED = 0.25
 FINISH_S_PER_CAR = 6.0e-4
 #: ... and at least this many times what the start plans took in this solve: the same kind of per-car
