@@ -322,29 +322,31 @@ def test_tail_step_moves_towards_the_price_the_long_waits_call_for(data_dir, mon
     s0 = np.maximum(eng.w0, cap)
     taken = np.maximum(0, eng.w0 + W - s0)
     assert taken.sum() > 0  # some cars wait past the cap
-    G = sum(b.G for b in eng.blocks)
     for damp in (1.0, 0.5):
         monkeypatch.setattr(strong, "TAIL_DAMP", damp)
-        start = np.full(G, 3 * floor)
+        start = [np.full(blk.G, 3 * floor) for blk in eng.blocks]
         moved = strong.tail_step(eng, cap, start, rows)
-        assert (moved >= floor - 1e-12).all()
+        assert all((m >= floor - 1e-12).all() for m in moved)
         if damp == 1.0:
             full = moved
         else:
-            assert np.allclose(moved, np.maximum(floor, 0.5 * (start + full)))
-    offset = np.cumsum([0] + [b.G for b in eng.blocks])[:-1]
-    gid = offset[eng.block_of] + eng.group_of
-    left = eng.H - eng.start_step
-    for g in range(G):
-        cars = np.flatnonzero(gid == g)
-        want = taken[cars].sum()
-        if want == 0:
-            assert full[g] == pytest.approx(floor)
-        else:
-            reached = np.clip(full[g] / (2 * w) - s0[cars], 0, left[cars]).sum()
+            for m, st, f in zip(moved, start, full, strict=True):
+                assert np.allclose(m, np.maximum(floor, 0.5 * (st + f)))
+    left = np.maximum(0, eng.H - eng.start_step - np.maximum(0, cap - eng.w0))
+    singles = 0
+    for b, blk in enumerate(eng.blocks):
+        for g in range(blk.G):
+            cars = np.flatnonzero((eng.block_of == b) & (eng.group_of == g))
+            want = taken[cars].sum()
+            if want == 0:
+                assert full[b][g] == pytest.approx(floor)
+                continue
+            reached = np.clip(full[b][g] / (2 * w) - s0[cars], 0, left[cars]).sum()
             assert reached == pytest.approx(want, rel=1e-6)
-            if cars.size == 1:
-                assert full[g] == pytest.approx(2 * w * (s0[cars[0]] + want), rel=1e-6)
+            if cars.size == 1 and want < left[cars[0]]:
+                singles += 1
+                assert full[b][g] == pytest.approx(2 * w * (s0[cars[0]] + want), rel=1e-6)
+    assert singles > 0  # the one-car closed form was checked
 
 
 @pytest.mark.parametrize("make", SMALL_EXACT)

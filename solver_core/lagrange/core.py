@@ -405,25 +405,35 @@ class Engine:
         """Per car, the most that pricing each of its waiting steps in slice cap at `tail` (its group's)
         can charge above the true increments, K = max over m of m(p - w(2 s0 + m)), and the m that
         attains it (the smallest). m waits from slice cap cost m p in the DP and w((s0 + m)^2 - s0^2)
-        truly, s0 = max(W0, cap) being the waited steps at which the car enters slice cap (at once where
-        W0 >= cap); m runs over 0..the steps left after the cap - W0 waits that take it there. Concave in
-        m, so the integer maximum is next to p / 2w - s0. The DP charges p rounded to the tensors' dtype,
+        truly, s0 and the range of m as `tail_entry` gives them. Concave in m, so the integer maximum is
+        next to p / 2w - s0. The DP charges p rounded to the tensors' dtype,
         one more rounding of 6e-8 per step of the path, which VALUE_RTOL's 2H roundings cover."""
-        p = np.empty(self.n_cars)
-        for b in range(len(self.blocks)):
-            cs = self._cars_of_block[b]
-            p[cs] = tail[b][self.group_of[cs]]
-        s0 = np.maximum(self.w0, cap).astype(float)
-        left = np.maximum(0, self.H - self.start_step - np.maximum(0, cap - self.w0)).astype(float)
         w = self.w_wait
         if w <= 0:
             return np.zeros(self.n_cars), np.zeros(self.n_cars)
+        p = self.per_car(tail)
+        s0, left = self.tail_entry(cap)
         m_hat = np.clip(p / (2.0 * w) - s0, 0.0, left)
         m_lo, m_hi = np.floor(m_hat), np.ceil(m_hat)
         k_lo, k_hi = m_lo * (p - w * (2.0 * s0 + m_lo)), m_hi * (p - w * (2.0 * s0 + m_hi))
         m = np.where(k_hi > k_lo, m_hi, m_lo)
         k = np.maximum(np.maximum(k_lo, k_hi), 0.0)
         return k, np.where(k > 0, m, 0.0)
+
+    def tail_entry(self, cap: int) -> tuple[np.ndarray, np.ndarray]:
+        """Per car, the waited steps with which it enters slice cap, s0 = max(W0, cap) (at once where
+        W0 >= cap), and the most waits it can make from there: the steps left after the cap - W0 waits
+        that take it there."""
+        s0 = np.maximum(self.w0, cap).astype(float)
+        left = np.maximum(0, self.H - self.start_step - np.maximum(0, cap - self.w0)).astype(float)
+        return s0, left
+
+    def per_car(self, per_block: list[np.ndarray]) -> np.ndarray:
+        """Each car's entry of an array per block and group (`pi`, tail prices)."""
+        out = np.empty(self.n_cars)
+        for b, cs in enumerate(self._cars_of_block):
+            out[cs] = per_block[b][self.group_of[cs]]
+        return out
 
     # ------------------------------------------------------------------ dual value
     def car_values(self) -> np.ndarray:
@@ -460,10 +470,7 @@ class Engine:
         """Sum of the copy-variable sub-problem minima, and their minimisers v*, U*, W*."""
         total, vs, us = self.coupling_minima()
         # waiting
-        pic = np.empty(self.n_cars)
-        for b in range(len(self.blocks)):
-            cs = self._cars_of_block[b]
-            pic[cs] = self.pi[b][self.group_of[cs]]
+        pic = self.per_car(self.pi)
         if self.w_wait > 0:
             wst = np.clip(np.ceil((pic / self.w_wait - 2 * self.w0 - 1) / 2 - 1e-12), 0, self.H)
             fw = self.w_wait * ((self.w0 + wst) ** 2 - self.w0**2) - pic * wst

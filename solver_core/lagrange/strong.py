@@ -128,28 +128,29 @@ def best_responses(eng: Engine, stacks: list[np.ndarray], *, reference: bool = F
     return sim.v, sim.U, rows
 
 
-def tail_step(eng: Engine, cap: int, flat_tail: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """Each group's tail price moved TAIL_DAMP of the way to the price at which its cars' deficit
-    maximisers (`Engine.tail_deficits`, continuous) take as many waits from slice cap as their best
-    responses `rows` do, the most its share of the bound can be were those plans kept; never below the
-    cap's increment, where no value rises."""
+def tail_step(eng: Engine, cap: int, tails: list[np.ndarray], rows: np.ndarray) -> list[np.ndarray]:
+    """Each group's tail price (`tails[b]` per group of block b) moved TAIL_DAMP of the way to the
+    price at which its cars' continuous deficit maximisers (`Engine.tail_deficits`) take as many waits
+    from slice cap as their best responses `rows` do, the most its share of the bound can be were
+    those plans kept; never below the cap's increment, where no value rises."""
     w = eng.w_wait
     floor = w * (2 * cap + 1)
-    W = np.bincount(rows[rows[:, 2] == K_WAIT, 0], minlength=eng.n_cars)
-    s0 = np.maximum(eng.w0, cap).astype(float)
-    left = (eng.H - eng.start_step).astype(float)
-    taken = np.maximum(0.0, eng.w0 + W - s0)
-    offset = np.cumsum([0] + [blk.G for blk in eng.blocks])[:-1]
-    gid = offset[eng.block_of] + eng.group_of  # each car's entry in flat_tail
-    want = np.bincount(gid, weights=taken, minlength=flat_tail.size)
-    lo = np.full(flat_tail.size, floor)
-    hi = np.full(flat_tail.size, floor + 2.0 * w * float((s0 + left).max(initial=0.0)))
-    for _ in range(40):  # bisection: the continuous maximisers' waits rise with the price
-        mid = 0.5 * (lo + hi)
-        got = np.bincount(gid, weights=np.clip(mid[gid] / (2.0 * w) - s0, 0.0, left), minlength=flat_tail.size)
-        short = got < want
-        lo, hi = np.where(short, mid, lo), np.where(short, hi, mid)
-    return np.maximum(floor, flat_tail + TAIL_DAMP * (hi - flat_tail))
+    s0, left = eng.tail_entry(cap)
+    waits = np.bincount(rows[rows[:, 2] == K_WAIT, 0], minlength=eng.n_cars)
+    taken = np.maximum(0.0, eng.w0 + waits - s0)  # waits from slice cap
+    dearest = floor + 2.0 * w * float((s0 + left).max(initial=0.0))  # every maximiser at its most
+    moved = []
+    for tail, cs in zip(tails, eng._cars_of_block, strict=True):
+        g = eng.group_of[cs]
+        want = np.bincount(g, weights=taken[cs], minlength=tail.size)
+        lo, hi = np.full(tail.size, floor), np.full(tail.size, dearest)
+        for _ in range(40):  # bisection: the maximisers' waits rise with the price
+            mid = 0.5 * (lo + hi)
+            got = np.bincount(g, weights=np.clip(mid[g] / (2.0 * w) - s0[cs], 0.0, left[cs]), minlength=tail.size)
+            short = got < want
+            lo, hi = np.where(short, mid, lo), np.where(short, hi, mid)
+        moved.append(np.maximum(floor, tail + TAIL_DAMP * (hi - tail)))
+    return moved
 
 
 def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: float, target: Callable[[], float],
@@ -187,14 +188,11 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
     theta, stall = FIRST_THETA, 0
     per_iter = 0.0
     bundle: ProximalBundle | None = None
-    sizes = [blk.G for blk in eng.blocks]
-    flat_tail = np.full(sum(sizes), eng.w_wait * (2 * cap + 1)) if TAIL_PRICES and eng.w_wait > 0 else None
-
-    def tails() -> list[np.ndarray] | None:
-        return None if flat_tail is None else np.split(flat_tail, np.cumsum(sizes)[:-1])
-
+    # the tail prices, per block and group, from the cap's increment
+    tails = ([np.full(blk.G, eng.w_wait * (2 * cap + 1)) for blk in eng.blocks]
+             if TAIL_PRICES and eng.w_wait > 0 else None)
     while best.iterations < max_iterations and (started := time.perf_counter()) + per_iter <= deadline:
-        waited = eng.waited_values(cap, deadline=deadline, into=stacks, tail=tails())
+        waited = eng.waited_values(cap, deadline=deadline, into=stacks, tail=tails)
         if waited is None:
             break  # the DP would end past the deadline
         values = waited[0]
@@ -210,7 +208,7 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
             stall += 1
             if stall >= STALL:
                 theta, stall = 0.5 * theta, 0
-        v, u, rows = best_responses(eng, stacks, tail=tails())
+        v, u, rows = best_responses(eng, stacks, tail=tails)
         if on_plans is not None:
             on_plans(rows)
         g_mu = v - v_star if eng.w_cong > 0 else np.zeros_like(eng.mu)
@@ -218,8 +216,8 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
         n_mu, n_lam = float((g_mu**2).sum()), float((g_lam**2).sum())
         if n_mu + n_lam <= 0:
             break  # the best responses are the copies' minimisers: this bound is the relaxation's best
-        if flat_tail is not None:
-            flat_tail = tail_step(eng, cap, flat_tail, rows)
+        if tails is not None:
+            tails = tail_step(eng, cap, tails, rows)
         gap = max(target() - lower, 1e-9)
         if method == "bundle":
             if bundle is None:

@@ -117,10 +117,11 @@ def waited_rows(eng: Engine, stacks: list[np.ndarray], cars: np.ndarray, *, refe
     (`kernels.waited_walk`; `reference`: by `walk_waited` itself, the kernel's cross-check). `tail[b]`:
     the slices' price per group of a waiting step from slice cap (`Engine.waited_values`)."""
     dc, lam_ch = eng.drive_costs(eng.mu), eng.charge_prices()
+    # the tail prices as the slices charged them (rounded to their dtype), so the walks' argmin is theirs
+    charged = None if tail is None else [t.astype(eng.dtype).astype(float) for t in tail]
     if reference:
         parts = [walk_waited(eng, c, stacks[eng.block_of[c]], None, dc, lam_ch,
-                             None if tail is None else tail[eng.block_of[c]].astype(eng.dtype).astype(float))
-                 for c in cars.tolist()]
+                             None if charged is None else charged[eng.block_of[c]]) for c in cars.tolist()]
     else:
         parts = []
         skip = (eng.entry_edge >= 0) & (eng.entry_steps > eng.H)  # the whole horizon on the first edge
@@ -130,7 +131,7 @@ def waited_rows(eng: Engine, stacks: list[np.ndarray], cars: np.ndarray, *, refe
             n = waited_walk(stacks[b], blk.P, mine, eng.group_of, eng.start_node, eng.start_level, eng.start_step,
                             eng.w0, eng.dest, eng.arr, skip[mine], float(eng.w_wait), eng.out_pad, blk.cons,
                             blk.lmin, eng.tau, eng.head, dc, eng.ch_row, blk.gain, blk.cc, lam_ch, eng.H,
-                            np.zeros(0) if tail is None else tail[b].astype(eng.dtype).astype(float), buf)
+                            np.zeros(0) if charged is None else charged[b], buf)
             parts.append(buf[:n])
     rows = np.concatenate(parts) if parts else np.zeros((0, 6), dtype=np.int64)
     return rows[np.argsort(rows[:, 0], kind="stable")]
