@@ -136,8 +136,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(OUT))
     args = ap.parse_args(argv)
     warm_up()  # the compiled kernels loaded once here, not inside each timed solve (as the service's worker)
-    for solver in args.solvers:  # their modules imported here too: 0.8 s for the scalable one, which each
-        get_solver(solver)  # forked solve timed before (the service's worker imports them once)
+    # the solvers' modules imported here too, as the service's worker does once: each forked solve had
+    # timed importing the scalable one (0.8 s)
+    for solver in args.solvers:
+        get_solver(solver)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [(net, n, solver) for net in args.networks for n in args.cars for solver in args.solvers

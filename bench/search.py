@@ -55,7 +55,8 @@ def search(eng: Engine, start: SimResult, seconds: float) -> SimResult:
 
 def walk_start(eng: Engine, selfish: SimResult, iterations: int) -> tuple[SimResult, float]:
     """The plan within capacity of the stronger price iterations' slices after `iterations` of them
-    from the prices the solver starts them at, priced, and the seconds the iterations took."""
+    from prices set from the selfish plan (the solver starts them from its ordinary iterations'), at
+    the prices of their best bound, priced, and the seconds the iterations took."""
     _init_prices_from(eng, selfish)
     started = time.perf_counter()
     strong_prices(eng, (eng.mu.copy(), eng.lam.copy()), started + 600.0, lambda: selfish.cost,

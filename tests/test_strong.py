@@ -259,6 +259,7 @@ def _waiting_engine() -> Engine:
 
 
 def _tails(eng: Engine, prices: np.ndarray) -> list[np.ndarray]:
+    """Flat tail prices (every block's groups in turn) as the engine takes them, per block."""
     return np.split(prices, np.cumsum([blk.G for blk in eng.blocks])[:-1])
 
 
