@@ -426,9 +426,10 @@ def test_search_prices_a_wait_at_the_mean_increment_of_the_waits_ahead() -> None
 def test_a_slow_start_keeps_more_time_for_the_finish(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """On a machine slow now (here: the start plans and the schedule's assembly made slower) the
     solve still ends within its budget: the time kept after the search's deadline
-    is at least FINISH_START_RATIO times what the start plans took (here the assembly is slowed by
-    twice their delay; measured after the deadline: 1-2.6 times their time). With the fixed reserve
-    alone this solve ends past its budget and the allowance below; with it, within.
+    is at least FINISH_START_RATIO times what the start plans took, up to FINISH_PROBE_SHARE of the
+    budget (here that share, 1.2 s, binds; the assembly is slowed by twice their delay). With the
+    fixed reserve alone this solve ended at 4.39 s, past its budget and the allowance below (measured
+    2026-12-17); with it, within.
     The bound allows 0.2 s more than the budget for the work outside the solver's own clock
     (its BLAS thread limit) on a loaded machine."""
     import time
