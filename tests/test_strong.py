@@ -199,7 +199,8 @@ def test_solver_states_the_stronger_bound_and_chooses_among_their_plans(data_dir
     assert iterations >= 3
     assert s.bound is not None and s.objective is not None and s.bound <= s.objective
     assert not check_schedule(p, s)
-    assert s.bound == pytest.approx(max(strong, weak), abs=0.01)
+    final = [float(n.split(" bound ")[1]) for n in s.notes if n.startswith("their best prices with waiting exact")]
+    assert s.bound == pytest.approx(max([strong, weak, *final]), abs=0.01)
     assert strong > weak + 2.0  # on this congested case (measured: 811.2-811.4 against 802.4)
 
 
@@ -234,10 +235,37 @@ def test_cap_follows_the_longest_wait_the_window_and_the_memory(data_dir, monkey
     below = scalable._strong_cap(eng, dual, window, None)
     assert scalable.STRONG_MIN_CAP <= below < preferred
     assert some(scalable.STRONG_ITERATIONS, below) <= window or below == scalable.STRONG_MIN_CAP
+    # the bound after the iterations: FINAL_EXTRA_CAP more waited steps, up to 4 above the longest wait
+    extra = scalable.FINAL_EXTRA_CAP
+    assert scalable._final_cap(eng, longest - 2, plan) == longest - 2 + min(extra, 6)
+    assert scalable._final_cap(eng, longest + 4, plan) == longest + 4
+    assert scalable._final_cap(eng, 5, None) == 5 + extra
     # memory for 3 tensors only: 2 waited steps whatever the time
     tensor = eng.tensor_bytes
     monkeypatch.setattr(scalable, "WAITED_MAX_BYTES", 3.5 * tensor)
     assert scalable._strong_cap(eng, dual, 100.0, plan) == 2
+    assert scalable._final_cap(eng, 2, plan) == 2
+
+
+@pytest.mark.parametrize("make", SMALL_EXACT)
+def test_bound_at_their_best_prices_with_more_waited_steps_is_below_the_optimum(data_dir, make, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """With the stronger iterations held at 2 waited steps, the solver takes the bound again at their
+    best prices with more waited steps priced exactly: stated in its notes, below the exact optimum,
+    and the schedule's bound is the best of all it found."""
+    monkeypatch.setattr(scalable, "_strong_cap", lambda eng, dual, window, plan: 2)
+    p = make()
+    optimum = exact_optimum(p)
+    # iterations unbounded in number (tight_line's price iterations would take all 500 first)
+    s, _ = scalable.solve_scalable_state(p, time_limit=5, target_gap=1e-9, max_iterations=10**6)
+    note = next(n for n in s.notes if n.startswith("their best prices with waiting exact to "))
+    final_cap = int(note.split("exact to ")[1].split(" ")[0])
+    final = float(note.split(" bound ")[1])
+    strong_note = next(n for n in s.notes if n.startswith("price iterations with waiting priced per path"))
+    strong_bound = float(strong_note.split(" bound ")[1].split(" ")[0])
+    assert 2 < final_cap <= 2 + scalable.FINAL_EXTRA_CAP
+    assert final <= optimum + 1e-6 * abs(optimum)
+    assert s.bound is not None and s.bound == pytest.approx(max(s.bound, final, strong_bound), abs=0.01)
+    assert not check_schedule(p, s)
 
 
 def test_solver_says_why_it_did_not_run_them(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]

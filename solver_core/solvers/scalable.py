@@ -51,6 +51,11 @@ from solver_core.schedule import Schedule, Status, TerminationCondition
 from solver_core.solvers.common import split_cars
 from solver_core.solvers.selfish import start_plans
 
+#: After the stronger iterations, the bound at their best prices with up to FINAL_EXTRA_CAP more waited
+#: steps (one waited-steps DP, about one iteration's time): a wait past their cap is priced below its
+#: true cost there. Irish 1000 cars at 8 waited steps, after 8 / 14 / 20 iterations: +24 / +76 / +110
+#: (seed 1) and +30 / +63 / +90 (seed 2) with 12, where 16 and 24 gave no more (tail prices at 12: less).
+FINAL_EXTRA_CAP = 4
 #: Share of the time left after the selfish start that goes to the local search (the rest: prices).
 SEARCH_SHARE = 0.6
 #: Part of the search share spent before the price iterations (the rest after them).
@@ -385,6 +390,14 @@ def _strong_cap(eng: Engine, dual: _Dual, window: float, plan: SimResult | None)
     return cap
 
 
+def _final_cap(eng: Engine, cap: int, plan: SimResult | None) -> int:
+    """Waited steps of the bound taken after the stronger iterations at `cap`: FINAL_EXTRA_CAP more,
+    but no more than `_strong_cap`'s top for `plan` (4 above its longest wait) or the memory allows."""
+    longest = STRONG_MAX_CAP if plan is None else int((eng.w0 + plan.W).max(initial=0)) + 4
+    top = min(STRONG_MAX_CAP, max(STRONG_MIN_CAP, longest), int(WAITED_MAX_BYTES // max(1, eng.tensor_bytes)) - 1)
+    return max(cap, min(cap + FINAL_EXTRA_CAP, top))
+
+
 def _strong_cost(eng: Engine, dual: _Dual, cap: int, *, fresh: bool = True) -> float:
     """Expected seconds of one stronger price iteration: the waited-steps DP (with, when `fresh`, the
     allocation of its cap + 1 tensors unless the last solve's spare memory holds them all) and the
@@ -464,9 +477,11 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
                 best.set_lower(lower, (prices[0].copy(), prices[1].copy(), [p.copy() for p in eng.pi]))
             return _gap(best) <= target_gap
 
-        st = strong_prices(eng, center, dual_end - integer_s, best.target, cap=cap, first_estimate=strong_cost,
-                           max_iterations=max(0, max_iterations - best.iterations), on_plans=collect,
-                           on_bound=on_bound, method=STRONG_METHOD)
+        final_cap = _final_cap(eng, cap, best.sim)
+        final_cost = _waited_cost(eng, dual, 1, final_cap) if final_cap > cap else 0.0
+        st = strong_prices(eng, center, dual_end - integer_s - final_cost, best.target, cap=cap,
+                           first_estimate=strong_cost, max_iterations=max(0, max_iterations - best.iterations),
+                           on_plans=collect, on_bound=on_bound, method=STRONG_METHOD)
         best.iterations += st.iterations  # `max_iterations` counts the price iterations of both kinds
         # (each better bound is already the best one where it beat it: `on_bound`)
         notes.append(f"price iterations with waiting priced per path (exact to {cap} waited steps): "
@@ -479,6 +494,14 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
                     notes.append(f"best choice of their {len(master.columns)} plans: {chosen.cost:.2f} "
                                  f"(plan so far {best.target():.2f})")
                     _offer(best, chosen)
+        if final_cap > cap and st.prices is not None and _gap(best) > target_gap:
+            eng.mu, eng.lam = st.prices[0].copy(), st.prices[1].copy()
+            # overwrites the engine's tensors: the next price iteration recomputes them (no pending step)
+            final = waited_lower(eng, final_cap, dual_end)
+            notes.append(f"their best prices with waiting exact to {final_cap} waited steps: " + (
+                "abandoned (it would end past the deadline)" if final is None else f"bound {final:.2f}"))
+            if final is not None and final > best.lower:
+                best.set_lower(final, (st.prices[0].copy(), st.prices[1].copy(), [p.copy() for p in eng.pi]))
     else:
         eng.mu, eng.lam = center
         # overwrites the engine's tensors: the next price iteration recomputes them (no pending step)
