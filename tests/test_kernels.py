@@ -97,6 +97,12 @@ def test_kernel_matches_numpy_reference(data_dir, make, dtype) -> None:  # type:
     two = eng.waited_values(3, keep=False)
     assert two is not None and two[1] == []
     np.testing.assert_array_equal(two[0], expect)
+    # the second tensor given (INF-filled, then holding another call's slices): the same values
+    scratch = [np.full(blk.V.shape, np.inf, dtype=eng.dtype) for blk in eng.blocks]
+    for cap in (5, 3):
+        given = eng.waited_values(cap, keep=False, scratch=scratch)
+        assert given is not None
+    np.testing.assert_array_equal(given[0], expect)
     assert eng.waited_values(3, keep=False, deadline=0.0) is None  # past its deadline after the first pass
 
 

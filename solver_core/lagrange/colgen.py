@@ -265,10 +265,12 @@ def waited_bound(eng: Engine, cap: int, deadline: float | None = None
     return eng.lower_bound(values, eng.coupling_minima()[0]), values, slices
 
 
-def waited_lower(eng: Engine, cap: int, deadline: float | None = None) -> float | None:
+def waited_lower(eng: Engine, cap: int, deadline: float | None = None,
+                 scratch: list[np.ndarray] | None = None) -> float | None:
     """`waited_bound`'s bound alone, from two slice tensors instead of cap + 1 (its time is mostly the
-    first touch of fresh memory on large networks); the engine's own value tensors are overwritten."""
-    waited = eng.waited_values(cap, keep=False, deadline=deadline)
+    first touch of fresh memory on large networks); the engine's own value tensors are overwritten.
+    `scratch`: the second tensor of each block, as `Engine.waited_values` takes it."""
+    waited = eng.waited_values(cap, keep=False, deadline=deadline, scratch=scratch)
     return None if waited is None else eng.lower_bound(waited[0], eng.coupling_minima()[0])
 
 

@@ -336,8 +336,8 @@ class Engine:
             V[k, :, P: P + L1, :] = Vk
 
     def waited_values(self, cap: int, *, keep: bool = True, reference: bool = False, deadline: float | None = None,
-                      into: list[np.ndarray] | None = None, tail: list[np.ndarray] | None = None
-                      ) -> tuple[np.ndarray, list[np.ndarray]] | None:
+                      into: list[np.ndarray] | None = None, tail: list[np.ndarray] | None = None,
+                      scratch: list[np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]] | None:
         """The waited-steps DP, for re-plans and bounds where waiting must be priced per path: per
         block, value tensors by waited steps s = 0..cap (absolute, W0 included), where a waiting step
         from s costs w_wait*(2s+1), the true quadratic increment, and leads to slice s+1 (slice cap
@@ -345,7 +345,8 @@ class Engine:
         waited) and, with `keep`, every block's slices as one array, [s] for s waited steps (the blocks'
         own tensors V left as they were).
         Without `keep` (a bound alone) two tensors are used in turn: the blocks' own V, overwritten
-        (run `backward` before using them again), and one fresh. With `deadline`: None as soon as the
+        (run `backward` before using them again), and one fresh, or `scratch[b]` (INF-filled, of V's
+        shape: memory already touched costs no first touch here). With `deadline`: None as soon as the
         passes left, each at the time the last one took (its allocation included: the first touch of
         fresh memory can cost more than the pass), would end past it. `into`: the slices of an earlier
         call with the same `cap`, written over instead of filled anew (the states a pass skips are
@@ -372,7 +373,7 @@ class Engine:
                 stack = np.empty((cap + 1, *blk.V.shape), dtype=f) if into is None else into[b]
                 kept.append(stack)
             else:
-                spare = np.full(blk.V.shape, INF, dtype=f)
+                spare = np.full(blk.V.shape, INF, dtype=f) if scratch is None else scratch[b]
             after: np.ndarray | None = None  # slice s + 1, where a wait from slice s leads (none from cap)
             for s in range(cap, -1, -1):
                 started = time.perf_counter()

@@ -43,7 +43,7 @@ from solver_core.lagrange.core import K_CHARGE, K_DRIVE, K_WAIT, Engine, SimResu
 from solver_core.lagrange.improve import evaluate, improve, plan_rows
 from solver_core.lagrange.kernels import warm_up
 from solver_core.lagrange.poolmip import MipSearch, PlanPool
-from solver_core.lagrange.strong import spare_fits, strong_prices
+from solver_core.lagrange.strong import slice_stacks, spare_fits, strong_prices
 from solver_core.lagrange.waited import ruin_recreate
 from solver_core.plan import assemble_schedule
 from solver_core.problem import Problem
@@ -361,6 +361,20 @@ def _dual_loop(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_ga
         dual.per_iter = now - t if dual.per_iter == 0.0 else 0.5 * (dual.per_iter + now - t)
 
 
+def _waited_lower(eng: Engine, cap: int, deadline: float) -> float | None:
+    """`colgen.waited_lower` with its second tensor carved out of the slice memory kept between solves
+    (`strong.slice_stacks`): touched already where the stronger iterations, an earlier bound or the
+    last tick made it, so the DP's own time is its passes (a fresh tensor's first touch took 0.4 s
+    at Chicago-Sketch's 245 MB, and the bound was abandoned at the deadline)."""
+    with slice_stacks(eng, 0) as stacks:
+        return waited_lower(eng, cap, deadline, scratch=[stack[0] for stack in stacks])
+
+
+def _scratch_fresh(eng: Engine) -> int:
+    """Tensors `_waited_lower` would allocate now: none where the kept slice memory holds one."""
+    return 0 if spare_fits(eng, 0) else 1
+
+
 def _waited_cost(eng: Engine, dual: _Dual, fresh_tensors: int, cap: int = WAITED_BOUND_CAP) -> float:
     """Expected seconds of the waited-steps DP: cap + 1 backward passes and the allocation of
     `fresh_tensors` value tensors (at the rate measured when the engine's own were made: the first
@@ -411,9 +425,10 @@ def _warm_waited_bound(eng: Engine, best: _Best, dual: _Dual, deadline: float, t
     """On a warm start the previous tick's prices are good from the start: the bound with waiting
     priced per path is taken at them at once (where it takes at most a quarter of the time left), so a
     warm solve can stop as soon as its plan is within the target."""
-    if _gap(best) <= target_gap or _waited_cost(eng, dual, 1) > 0.25 * (deadline - time.perf_counter()):
+    if (_gap(best) <= target_gap
+            or _waited_cost(eng, dual, _scratch_fresh(eng)) > 0.25 * (deadline - time.perf_counter())):
         return
-    lower = waited_lower(eng, WAITED_BOUND_CAP, deadline)
+    lower = _waited_lower(eng, WAITED_BOUND_CAP, deadline)
     eng.backward()  # the engine's own tensors again (the pending step's walk reads them)
     if lower is None:
         notes.append("warm start: waiting priced per path at the previous prices abandoned (it would end past "
@@ -441,6 +456,12 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     strong_cost, each = _strong_cost(eng, dual, cap), _strong_cost(eng, dual, cap, fresh=False)
     fits = STRONG_MIN_ITERATIONS * each + strong_cost <= window
     mode = "strong" if cap >= 2 and fits else "waited" if waited_cost <= window else ""
+    if mode == "waited" and _scratch_fresh(eng):
+        # its second tensor touched now, in the price iterations' time, not at the end where a first
+        # touch slower than measured would make it end past the deadline
+        with slice_stacks(eng, 0):
+            pass
+        waited_cost = _waited_cost(eng, dual, 0)
     reserve = window if mode == "strong" else waited_cost if mode == "waited" else 0.0
     first_lower = dual.lower
     _dual_loop(eng, best, dual, dual_end - reserve, target_gap, max_iterations)
@@ -478,7 +499,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
             return _gap(best) <= target_gap
 
         final_cap = _final_cap(eng, cap, best.sim)
-        final_cost = _waited_cost(eng, dual, 1, final_cap) if final_cap > cap else 0.0
+        final_cost = _waited_cost(eng, dual, 0, final_cap) if final_cap > cap else 0.0  # in the slices' memory
         st = strong_prices(eng, center, dual_end - integer_s - final_cost, best.target, cap=cap,
                            first_estimate=strong_cost, max_iterations=max(0, max_iterations - best.iterations),
                            on_plans=collect, on_bound=on_bound, method=STRONG_METHOD)
@@ -497,7 +518,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         if final_cap > cap and st.prices is not None and _gap(best) > target_gap:
             eng.mu, eng.lam = st.prices[0].copy(), st.prices[1].copy()
             # overwrites the engine's tensors: the next price iteration recomputes them (no pending step)
-            final = waited_lower(eng, final_cap, dual_end)
+            final = _waited_lower(eng, final_cap, dual_end)
             notes.append(f"their best prices with waiting exact to {final_cap} waited steps: " + (
                 "abandoned (it would end past the deadline)" if final is None else f"bound {final:.2f}"))
             if final is not None and final > best.lower:
@@ -505,7 +526,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     else:
         eng.mu, eng.lam = center
         # overwrites the engine's tensors: the next price iteration recomputes them (no pending step)
-        waited = waited_lower(eng, WAITED_BOUND_CAP, dual_end)
+        waited = _waited_lower(eng, WAITED_BOUND_CAP, dual_end)
         notes.append("waiting priced per path at the best prices: " + (
             "abandoned (it would end past the deadline)" if waited is None
             else f"bound {waited:.2f} (price iterations {dual.lower:.2f})"))
