@@ -12,7 +12,7 @@ waiting car-steps of the longer one. Values are run in turn for each seed, so a 
 affects them alike.
 
 With `--walk-after K ...` the search also starts from the plan within capacity that the stronger
-price iterations' slices give after K of them (`waited.capacity_walk`, at STRONG_PREFERRED_CAP waited
+price iterations' slices give after K of them (`waited.capacity_walk`, at WALK_CAP waited
 steps, from prices set from the selfish plan: the solver starts them from its ordinary iterations'
 instead); the table gives the seconds those K iterations took (not the last DP and the walk). That
 plan is dearer than the selfish one's first sweep, but the search from it ends cheaper
@@ -43,8 +43,11 @@ from solver_core.lagrange.strong import slice_stacks, strong_prices  # noqa: E40
 from solver_core.lagrange.waited import capacity_walk  # noqa: E402
 from solver_core.scenarios import SCENARIOS  # noqa: E402
 from solver_core.solvers.common import split_cars  # noqa: E402
-from solver_core.solvers.scalable import STRONG_PREFERRED_CAP, _init_prices_from, _search  # noqa: E402
+from solver_core.solvers.scalable import _init_prices_from, _search  # noqa: E402
 from solver_core.solvers.selfish import start_plans  # noqa: E402
+
+#: waited steps of the stronger iterations behind the walk (what the solver tracked at 1000 Irish cars)
+WALK_CAP = 8
 
 
 def search(eng: Engine, start: SimResult, seconds: float) -> SimResult:
@@ -60,10 +63,10 @@ def walk_start(eng: Engine, selfish: SimResult, iterations: int) -> tuple[SimRes
     _init_prices_from(eng, selfish)
     started = time.perf_counter()
     strong_prices(eng, (eng.mu.copy(), eng.lam.copy()), started + 600.0, lambda: selfish.cost,
-                  cap=STRONG_PREFERRED_CAP, max_iterations=iterations)
+                  cap=WALK_CAP, max_iterations=iterations)
     seconds = time.perf_counter() - started
-    with slice_stacks(eng, STRONG_PREFERRED_CAP) as stacks:  # at the prices of their best bound
-        eng.waited_values(STRONG_PREFERRED_CAP, into=stacks)
+    with slice_stacks(eng, WALK_CAP) as stacks:  # at the prices of their best bound
+        eng.waited_values(WALK_CAP, into=stacks)
         rows = capacity_walk(eng, stacks)
     return evaluate(eng, rows, np.arange(eng.n_cars)), seconds
 

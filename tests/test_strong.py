@@ -223,18 +223,6 @@ def test_cap_follows_the_longest_wait_the_window_and_the_memory(data_dir, monkey
                       + scalable._strong_cost(eng, dual, c) <= window)
     assert fits(cap) and not fits(cap + 1)
     assert scalable._strong_cap(eng, dual, 1e-6, None) == scalable.STRONG_MIN_CAP
-    # a window where that rule gives fewer than STRONG_PREFERRED_CAP steps: the preferred cap where
-    # STRONG_PREFERRED_ITERATIONS of its iterations fit, else that rule's cap
-    preferred = scalable.STRONG_PREFERRED_CAP
-    some = lambda n, c: (n * scalable._strong_cost(eng, dual, c, fresh=False)  # noqa: E731
-                         + scalable._strong_cost(eng, dual, c))
-    window = 0.5 * (some(scalable.STRONG_ITERATIONS, preferred) + some(scalable.STRONG_PREFERRED_ITERATIONS, preferred))
-    assert some(scalable.STRONG_ITERATIONS, preferred - 1) > window  # that rule alone: fewer steps
-    assert scalable._strong_cap(eng, dual, window, None) == preferred
-    window = 0.99 * some(scalable.STRONG_PREFERRED_ITERATIONS, preferred)
-    below = scalable._strong_cap(eng, dual, window, None)
-    assert scalable.STRONG_MIN_CAP <= below < preferred
-    assert some(scalable.STRONG_ITERATIONS, below) <= window or below == scalable.STRONG_MIN_CAP
     # the bound after the iterations: FINAL_EXTRA_CAP more waited steps, up to 4 above the longest wait
     extra = scalable.FINAL_EXTRA_CAP
     assert scalable._final_cap(eng, longest - 2, plan) == longest - 2 + min(extra, 6)

@@ -101,13 +101,11 @@ STRONG_METHOD = "bundle"
 STRONG_MIN_CAP = 4
 STRONG_MAX_CAP = 24
 STRONG_ITERATIONS = 16
-#: Where that rule gives fewer waited steps than this, this many are tracked still if
-#: STRONG_PREFERRED_ITERATIONS of them fit: fewer iterations at 8 steps lift the bound more than more
-#: at 4-5 (Irish 1000 cars / 5 s, seeds 1-3: 37695 / 36410 / 36836 in 14-17 iterations at 8, against
-#: 37339 / 35906 / 36566 in 23-25 at 4-5; Irish 500 cars, seeds 1-2: 18486 / 17231 at 8 against
-#: 18476 / 17247 at 6; at 12, no 8 of them fitted and the bound fell to 35.0-36.4k).
-STRONG_PREFERRED_CAP = 8
-STRONG_PREFERRED_ITERATIONS = 8
+#: (Until 2026-12-17 8 waited steps were tracked where that rule gave fewer and 8 iterations at 8
+#: fitted. With tail prices and the bound taken again at the best prices with FINAL_EXTRA_CAP more
+#: waited steps, the rule's lower cap bounds as high or higher: Irish 500 / 1000 cars / 5 s in a slow
+#: spell, seeds 1-3 twice each, run in turn, better in 11 of the 12 pairs, by 0.1-1.2 points of gap
+#: at 500 cars and up to 2.2 at 1000; docs/scalable.md.)
 #: They run only where this many fit in their window, their tensors' allocation included (else one
 #: waited-steps DP at the best prices): Chicago-Sketch at 1000 cars / 5 s, where memory allows 3
 #: waited steps (4 tensors of 245 MB), stated 2.4 % while they ran there (how many was not recorded)
@@ -386,21 +384,14 @@ def _waited_cost(eng: Engine, dual: _Dual, fresh_tensors: int, cap: int = WAITED
 def _strong_cap(eng: Engine, dual: _Dual, window: float, plan: SimResult | None) -> int:
     """Waited steps the stronger price iterations track: the most, up to STRONG_MAX_CAP and to 4 more
     than any car waits in `plan` (the incumbent), with which STRONG_ITERATIONS of them and the first
-    touch of their cap + 1 value tensors fit in `window`, but not below STRONG_MIN_CAP for time, nor
-    below STRONG_PREFERRED_CAP (or that first bound, if lower) where STRONG_PREFERRED_ITERATIONS of
-    those fit; fewer
-    (below 2: none) only where the tensors would pass WAITED_MAX_BYTES."""
+    touch of their cap + 1 value tensors fit in `window`, but not below STRONG_MIN_CAP for time;
+    fewer (below 2: none) only where the tensors would pass WAITED_MAX_BYTES."""
     tensor_bytes = max(1, eng.tensor_bytes)
     longest = STRONG_MAX_CAP if plan is None else int((eng.w0 + plan.W).max(initial=0)) + 4
     cap = min(STRONG_MAX_CAP, max(STRONG_MIN_CAP, longest), int(WAITED_MAX_BYTES // tensor_bytes) - 1)
-    top = cap
     while cap > STRONG_MIN_CAP and (STRONG_ITERATIONS * _strong_cost(eng, dual, cap, fresh=False)
                                     + _strong_cost(eng, dual, cap) > window):
         cap -= 1
-    preferred = min(STRONG_PREFERRED_CAP, top)
-    if cap < preferred and (STRONG_PREFERRED_ITERATIONS * _strong_cost(eng, dual, preferred, fresh=False)
-                            + _strong_cost(eng, dual, preferred) <= window):
-        return preferred
     return cap
 
 
