@@ -104,7 +104,7 @@ STRONG_ITERATIONS = 16
 #: (Until 2026-12-17 8 waited steps were tracked where that rule gave fewer and 8 iterations at 8
 #: fitted. With tail prices and the bound taken again at the best prices with FINAL_EXTRA_CAP more
 #: waited steps, the rule's lower cap bounds as high or higher: Irish 500 / 1000 cars / 5 s in a slow
-#: spell, seeds 1-3 twice each, run in turn, better in 11 of the 12 pairs, by 0.1-1.2 points of gap
+#: spell, seeds 1-3 twice each, run in turn, better in 11 of the 12 pairs, by 0.1-1.1 points of gap
 #: at 500 cars and up to 2.2 at 1000; docs/scalable.md.)
 #: They run only where this many fit in their window, their tensors' allocation included (else one
 #: waited-steps DP at the best prices): Chicago-Sketch at 1000 cars / 5 s, where memory allows 3
@@ -386,21 +386,25 @@ def _strong_cap(eng: Engine, dual: _Dual, window: float, plan: SimResult | None)
     than any car waits in `plan` (the incumbent), with which STRONG_ITERATIONS of them and the first
     touch of their cap + 1 value tensors fit in `window`, but not below STRONG_MIN_CAP for time;
     fewer (below 2: none) only where the tensors would pass WAITED_MAX_BYTES."""
-    tensor_bytes = max(1, eng.tensor_bytes)
-    longest = STRONG_MAX_CAP if plan is None else int((eng.w0 + plan.W).max(initial=0)) + 4
-    cap = min(STRONG_MAX_CAP, max(STRONG_MIN_CAP, longest), int(WAITED_MAX_BYTES // tensor_bytes) - 1)
+    cap = _cap_top(eng, plan)
     while cap > STRONG_MIN_CAP and (STRONG_ITERATIONS * _strong_cost(eng, dual, cap, fresh=False)
                                     + _strong_cost(eng, dual, cap) > window):
         cap -= 1
     return cap
 
 
+def _cap_top(eng: Engine, plan: SimResult | None) -> int:
+    """The most waited steps worth tracking: 4 above the longest wait in `plan` (the incumbent; without
+    one STRONG_MAX_CAP), within STRONG_MIN_CAP to STRONG_MAX_CAP, and no more than WAITED_MAX_BYTES
+    holds (cap + 1 value tensors)."""
+    longest = STRONG_MAX_CAP if plan is None else int((eng.w0 + plan.W).max(initial=0)) + 4
+    return min(STRONG_MAX_CAP, max(STRONG_MIN_CAP, longest), int(WAITED_MAX_BYTES // max(1, eng.tensor_bytes)) - 1)
+
+
 def _final_cap(eng: Engine, cap: int, plan: SimResult | None) -> int:
     """Waited steps of the bound taken after the stronger iterations at `cap`: FINAL_EXTRA_CAP more,
-    but no more than `_strong_cap`'s top for `plan` (4 above its longest wait) or the memory allows."""
-    longest = STRONG_MAX_CAP if plan is None else int((eng.w0 + plan.W).max(initial=0)) + 4
-    top = min(STRONG_MAX_CAP, max(STRONG_MIN_CAP, longest), int(WAITED_MAX_BYTES // max(1, eng.tensor_bytes)) - 1)
-    return max(cap, min(cap + FINAL_EXTRA_CAP, top))
+    but no more than `_cap_top`."""
+    return max(cap, min(cap + FINAL_EXTRA_CAP, _cap_top(eng, plan)))
 
 
 def _strong_cost(eng: Engine, dual: _Dual, cap: int, *, fresh: bool = True) -> float:
