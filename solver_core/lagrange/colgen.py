@@ -28,6 +28,7 @@ import numpy as np
 
 from solver_core.lagrange.core import K_CHARGE, K_DRIVE, VALUE_RTOL, Engine
 from solver_core.lagrange.improve import evaluate
+from solver_core.lagrange.strong import slice_stacks
 from solver_core.lagrange.waited import waited_rows
 
 #: Weight of the best prices so far in the prices handed to the pricing DP (Wentges smoothing; the
@@ -265,12 +266,14 @@ def waited_bound(eng: Engine, cap: int, deadline: float | None = None
     return eng.lower_bound(values, eng.coupling_minima()[0]), values, slices
 
 
-def waited_lower(eng: Engine, cap: int, deadline: float | None = None,
-                 scratch: list[np.ndarray] | None = None) -> float | None:
-    """`waited_bound`'s bound alone, from two slice tensors instead of cap + 1 (its time is mostly the
-    first touch of fresh memory on large networks); the engine's own value tensors are overwritten.
-    `scratch`: the second tensor of each block, as `Engine.waited_values` takes it."""
-    waited = eng.waited_values(cap, keep=False, deadline=deadline, scratch=scratch)
+def waited_lower(eng: Engine, cap: int, deadline: float | None = None) -> float | None:
+    """`waited_bound`'s bound alone, from two slice tensors instead of cap + 1: the engine's own value
+    tensors (overwritten) and one carved out of the slice memory kept between solves
+    (`strong.slice_stacks`), touched already where stronger iterations, an earlier bound or the last
+    tick made it (a fresh tensor's first touch took 0.4 s at Chicago-Sketch's 245 MB, and the bound
+    was abandoned at the deadline)."""
+    with slice_stacks(eng, 0) as stacks:
+        waited = eng.waited_values(cap, keep=False, deadline=deadline, scratch=[stack[0] for stack in stacks])
     return None if waited is None else eng.lower_bound(waited[0], eng.coupling_minima()[0])
 
 

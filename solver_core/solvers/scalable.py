@@ -101,11 +101,8 @@ STRONG_METHOD = "bundle"
 STRONG_MIN_CAP = 4
 STRONG_MAX_CAP = 24
 STRONG_ITERATIONS = 16
-#: (Until 2026-12-17 8 waited steps were tracked where that rule gave fewer and 8 iterations at 8
-#: fitted. With tail prices and the bound taken again at the best prices with FINAL_EXTRA_CAP more
-#: waited steps, the rule's lower cap bounds as high or higher: Irish 500 / 1000 cars / 5 s in a slow
-#: spell, seeds 1-3 twice each, run in turn, better in 11 of the 12 pairs, by 0.1-1.1 points of gap
-#: at 500 cars and up to 2.2 at 1000; docs/scalable.md.)
+#: (Not raised where it gives fewer: with tail prices and the bound taken again with FINAL_EXTRA_CAP
+#: more waited steps a lower cap's iterations bound as high; docs/scalable.md.)
 #: They run only where this many fit in their window, their tensors' allocation included (else one
 #: waited-steps DP at the best prices): Chicago-Sketch at 1000 cars / 5 s, where memory allows 3
 #: waited steps (4 tensors of 245 MB), stated 2.4 % while they ran there (how many was not recorded)
@@ -128,17 +125,10 @@ FIRST_STEP = 1.0
 PRIMAL_EVERY = 4
 #: Seconds reserved for what follows the search: a fixed part and a part per car. After the deadline
 #: come the search child's plan coming back, its paths, `assemble_schedule` and the state for the next
-#: tick's warm start. Measured after the deadline in a forked child with the solver imported before
-#: the fork, as `bench/scale.py` runs it since 2026-12-17 (Irish, seed 1): 0.12 s at 461 cars, 0.21-0.28
-#: s at 917, 0.42-0.68 s at 1830 (15 s budget). The benchmark's walls had included importing the
-#: solver in each forked solve (0.8 s), and the reserve had been sized under them (0.3 s + 0.6 ms per
-#: car with 5 times the start plans' time): it left 4.0-4.4 s walls at 1000 Irish cars / 5 s. With
-#: 0.35 ms per car and 3.5 times, 4.65-4.68 s, and 14.58-14.64 s at 2000 / 15 s, but later in a slower
-#: spell 15.06-15.14 s twice in ten solves at 2000 cars; with 0.45 ms and 4 times, the benchmark's
-#: 2000-car solves took 15.05-15.24 s in a slower spell still, where 0.94-1.03 s came after the
-#: deadline at 1830 Irish cars (`assemble_schedule` 0.65-0.73 s of it, twice its usual time, and
-#: 3.4-5.1 times the start plans' time): hence 0.6 ms per car and 5 times again (the fixed part was
-#: 0.3 s before); at 1830 cars that keeps 1.35 s, against the 1.03 s measured there.
+#: tick's warm start: measured 0.12 s at 461 Irish cars, 0.21-0.28 s at 917, 0.42-0.72 s at 1830, and
+#: 0.94-1.03 s at 1830 in a slow spell (`assemble_schedule` twice its usual time), where 0.35-0.45 ms
+#: per car had let 2000-car solves end at 15.05-15.24 s; this keeps 1.35 s at 1830 cars (history in
+#: docs/scalable.md).
 FINISH_S_FIXED = 0.25
 FINISH_S_PER_CAR = 6.0e-4
 #: ... and at least this many times what the start plans took in this solve: the same kind of per-car
@@ -359,17 +349,8 @@ def _dual_loop(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_ga
         dual.per_iter = now - t if dual.per_iter == 0.0 else 0.5 * (dual.per_iter + now - t)
 
 
-def _waited_lower(eng: Engine, cap: int, deadline: float) -> float | None:
-    """`colgen.waited_lower` with its second tensor carved out of the slice memory kept between solves
-    (`strong.slice_stacks`): touched already where the stronger iterations, an earlier bound or the
-    last tick made it, so the DP's own time is its passes (a fresh tensor's first touch took 0.4 s
-    at Chicago-Sketch's 245 MB, and the bound was abandoned at the deadline)."""
-    with slice_stacks(eng, 0) as stacks:
-        return waited_lower(eng, cap, deadline, scratch=[stack[0] for stack in stacks])
-
-
 def _scratch_fresh(eng: Engine) -> int:
-    """Tensors `_waited_lower` would allocate now: none where the kept slice memory holds one."""
+    """Tensors `colgen.waited_lower` would allocate now: none where the kept slice memory holds one."""
     return 0 if spare_fits(eng, 0) else 1
 
 
@@ -423,7 +404,7 @@ def _warm_waited_bound(eng: Engine, best: _Best, dual: _Dual, deadline: float, t
     if (_gap(best) <= target_gap
             or _waited_cost(eng, dual, _scratch_fresh(eng)) > 0.25 * (deadline - time.perf_counter())):
         return
-    lower = _waited_lower(eng, WAITED_BOUND_CAP, deadline)
+    lower = waited_lower(eng, WAITED_BOUND_CAP, deadline)
     eng.backward()  # the engine's own tensors again (the pending step's walk reads them)
     if lower is None:
         notes.append("warm start: waiting priced per path at the previous prices abandoned (it would end past "
@@ -513,7 +494,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         if final_cap > cap and st.prices is not None and _gap(best) > target_gap:
             eng.mu, eng.lam = st.prices[0].copy(), st.prices[1].copy()
             # overwrites the engine's tensors: the next price iteration recomputes them (no pending step)
-            final = _waited_lower(eng, final_cap, dual_end)
+            final = waited_lower(eng, final_cap, dual_end)
             notes.append(f"their best prices with waiting exact to {final_cap} waited steps: " + (
                 "abandoned (it would end past the deadline)" if final is None else f"bound {final:.2f}"))
             if final is not None and final > best.lower:
@@ -521,7 +502,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     else:
         eng.mu, eng.lam = center
         # overwrites the engine's tensors: the next price iteration recomputes them (no pending step)
-        waited = _waited_lower(eng, WAITED_BOUND_CAP, dual_end)
+        waited = waited_lower(eng, WAITED_BOUND_CAP, dual_end)
         notes.append("waiting priced per path at the best prices: " + (
             "abandoned (it would end past the deadline)" if waited is None
             else f"bound {waited:.2f} (price iterations {dual.lower:.2f})"))
