@@ -423,39 +423,46 @@ def test_search_prices_a_wait_at_the_mean_increment_of_the_waits_ahead() -> None
     assert mixed == pytest.approx(np.mean([_wait_price(eng, np.array([w])) for w in (0, 4, 11)]))
 
 
-def test_a_slow_start_keeps_more_time_for_the_finish(monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    """On a machine slow now (here: the start plans and the schedule's assembly made slower) the
-    solve still ends within its budget: the time kept after the search's deadline
-    is at least FINISH_START_RATIO times what the start plans took, up to FINISH_PROBE_SHARE of the
-    budget (here that share, 1.2 s, binds; the assembly is slowed by twice their delay). With the
-    fixed reserve alone this solve ended at 4.39 s, past its budget and the allowance below (measured
-    2026-12-17); with it, within.
-    The bound allows 0.2 s more than the budget for the work outside the solver's own clock
-    (its BLAS thread limit) on a loaded machine."""
+def test_a_slow_finish_is_timed_and_kept_time_for(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """On a machine slow now (here: the schedule's assembly made slower per car) the solve still ends
+    within its budget: the finish's per-car work is timed on the start plan (`_finish_probe`, which
+    sees the slowdown on its sample) and FINISH_PROBE_RATIO times that is kept after the search's
+    deadline, up to FINISH_PROBE_SHARE of the budget. With only the fixed part kept this solve would
+    end about 0.6 s past its budget (the assembly's delay). The bound allows 0.2 s more than the
+    budget for the work outside the solver's own clock (its BLAS thread limit) on a loaded machine."""
     import time
 
     import solver_core.solvers.scalable as scalable
 
-    delay = 0.3
-    slow_start, slow_assembly = scalable.start_plans, scalable.assemble_schedule
+    per_car = 0.004
+    slow_assembly = scalable.assemble_schedule
+    probes: list[float] = []
+    slow_probe = scalable._finish_probe
 
-    def start_plans(*args, **kwargs):  # type: ignore[no-untyped-def]
-        time.sleep(delay)
-        return slow_start(*args, **kwargs)
+    def assemble_schedule(disc, paths, *args, **kwargs):  # type: ignore[no-untyped-def]
+        time.sleep(per_car * len(paths))
+        return slow_assembly(disc, paths, *args, **kwargs)
 
-    def assemble_schedule(*args, **kwargs):  # type: ignore[no-untyped-def]
-        time.sleep(2 * delay)
-        return slow_assembly(*args, **kwargs)
+    def finish_probe(*args, **kwargs):  # type: ignore[no-untyped-def]
+        probes.append(slow_probe(*args, **kwargs))
+        return probes[-1]
 
-    monkeypatch.setattr(scalable, "start_plans", start_plans)
     monkeypatch.setattr(scalable, "assemble_schedule", assemble_schedule)
-    assert min(scalable.FINISH_START_RATIO * delay, scalable.FINISH_PROBE_SHARE * 4.0) > 2 * delay + 0.3
+    monkeypatch.setattr(scalable, "_finish_probe", finish_probe)
     p = irish(150, seed=1)
     budget = 4.0
     started = time.perf_counter()
     s = solve_scalable(p, time_limit=budget, target_gap=0.0)  # the whole budget: no target to stop at
     assert time.perf_counter() - started <= budget + 0.2
     _valid(p, s)
+    n = len(s.cars)
+    assert n > scalable.FINISH_PROBE_CARS  # the probe timed a sample and scaled it
+    assert probes and probes[0] >= per_car * n  # it saw the whole slowdown
+    assert per_car * n > scalable.FINISH_S_FIXED + 0.2  # the fixed part and the allowance alone fall short
+    reserve = scalable._finish_reserve(probes[0], budget)
+    assert reserve == pytest.approx(scalable.FINISH_PROBE_SHARE * budget)  # here the share binds
+    assert scalable._finish_reserve(0.01, budget) == pytest.approx(scalable.FINISH_S_FIXED
+                                                                   + scalable.FINISH_PROBE_RATIO * 0.01)
 
 
 def test_no_time_left_after_the_start_plans_gives_the_start_plan(monkeypatch) -> None:  # type: ignore[no-untyped-def]

@@ -123,20 +123,18 @@ INTEGER_SHARE = 0.3
 FIRST_STEP = 1.0
 #: Capacity-aware primal simulations run every this many price iterations (the search does better).
 PRIMAL_EVERY = 4
-#: Seconds reserved for what follows the search: a fixed part and a part per car. After the deadline
-#: come the search child's plan coming back, its paths, `assemble_schedule` and the state for the next
-#: tick's warm start: measured 0.12 s at 461 Irish cars, 0.21-0.28 s at 917, 0.42-0.72 s at 1830, and
-#: 0.94-1.03 s at 1830 in a slow spell (`assemble_schedule` twice its usual time), where 0.35-0.45 ms
-#: per car had let 2000-car solves end at 15.05-15.24 s; this keeps 1.35 s at 1830 cars (history in
-#: docs/scalable.md).
-FINISH_S_FIXED = 0.25
-FINISH_S_PER_CAR = 6.0e-4
-#: ... and at least this many times what the start plans took in this solve: the same kind of per-car
-#: Python work as the finish, so a probe of how fast this machine is now (its speed varies by the
-#: minute). Measured after the deadline: 0.9-2.6 times the start plans' time (0.13-0.26 s at 917 Irish
-#: cars, 0.18-0.30 s at 1830; 3.4-5.1 in the slow spell above).
-FINISH_START_RATIO = 5.0
-#: ... but at most this share of the budget from that probe (one slow moment multiplied).
+#: Seconds kept for what follows the search's deadline: the search child's plan coming back (it may
+#: overrun by CHILD_GRACE of the window before it is killed), its paths, `assemble_schedule` and the
+#: state for the next tick's warm start. Measured after the deadline: 0.15 s at 917 Irish cars, 0.35 s
+#: at 1830 (2026-12-17), and up to about three times that in slow spells (history in docs/scalable.md).
+#: A fixed part ...
+FINISH_S_FIXED = 0.2
+#: ... and this many times the finish's own per-car work timed on the start plan (`_finish_probe`):
+#: the machine's speed varies by the minute, and that work is what must fit.
+FINISH_PROBE_RATIO = 3.0
+#: Cars whose schedule the probe assembles (scaled to all cars): a sample, so the probe stays cheap.
+FINISH_PROBE_CARS = 100
+#: ... but at most this share of the budget (one slow moment multiplied).
 FINISH_PROBE_SHARE = 0.3
 #: With the search in a child process: it stops this share of the budget before the deadline (to
 #: send its plan back), and its plan is awaited up to this share after it; then the child is killed
@@ -630,12 +628,23 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
                                      parallel)
 
 
-def _finish_reserve(n_cars: int, start_seconds: float, time_limit: float) -> float:
-    """Seconds kept after the search's deadline: FINISH_S_FIXED + FINISH_S_PER_CAR per car, or more on
-    a machine slower now: FINISH_START_RATIO times `start_seconds`, what the start plans took (per-car
-    Python work like the finish's), up to FINISH_PROBE_SHARE of `time_limit`."""
-    fixed = FINISH_S_FIXED + FINISH_S_PER_CAR * n_cars
-    return max(fixed, min(FINISH_START_RATIO * start_seconds, FINISH_PROBE_SHARE * time_limit))
+def _finish_probe(eng: Engine, selfish: SimResult, disc: Discretisation) -> float:
+    """Seconds the finish's per-car work takes on this machine now: the start plan's paths, and the
+    schedule of FINISH_PROBE_CARS of them, scaled to every car (the warm-start export is smaller)."""
+    t = time.perf_counter()
+    paths = car_paths(eng, selfish)
+    t_paths = time.perf_counter() - t
+    sample = paths[:FINISH_PROBE_CARS]
+    t = time.perf_counter()
+    assemble_schedule(disc, sample, [], solver="scalable", status=Status(TerminationCondition.FEASIBLE, "probe"),
+                      objective=None, bound=None, wall_seconds=0.0)
+    return t_paths + (time.perf_counter() - t) * len(paths) / max(1, len(sample))
+
+
+def _finish_reserve(probe_seconds: float, time_limit: float) -> float:
+    """Seconds kept after the search's deadline: FINISH_S_FIXED + FINISH_PROBE_RATIO times the finish's
+    work timed now (`_finish_probe`), up to FINISH_PROBE_SHARE of `time_limit`."""
+    return min(FINISH_S_FIXED + FINISH_PROBE_RATIO * probe_seconds, FINISH_PROBE_SHARE * time_limit)
 
 
 def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmStart | None, target_gap: float,
@@ -660,9 +669,8 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             if m is not None:
                 keep[c] = m
     warm_up()  # the kernels loaded first: a process's first solve must not take their loading for slowness
-    started = time.perf_counter()
     _, selfish, warm_plan, kept = start_plans(disc, setups, keep)
-    deadline = t0 + max(0.1, time_limit - _finish_reserve(len(setups), time.perf_counter() - started, time_limit))
+    deadline = t0 + max(0.1, time_limit - _finish_reserve(_finish_probe(eng, selfish, disc), time_limit))
     _offer(best, evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars)))
     selfish_cost = best.upper
     if warm_plan is not None:
