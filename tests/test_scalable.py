@@ -492,3 +492,18 @@ def test_no_time_left_after_the_start_plans_gives_the_start_plan(monkeypatch) ->
     _valid(p, s)
     assert not forked
     assert any("no time left" in n for n in s.notes)
+
+
+def test_mip_rounds_are_tried_once_the_sweeps_slow_down() -> None:
+    """The search tries a round of MIPs over the generated plans only with plans in the pool, a pool
+    MIP_RETRY_GROWTH times the last round's, and sweeps saving at most MIP_TRIAL_SLOWDOWN of what the
+    first ones saved per second (an early round from a small pool had cost more than it saved)."""
+    from solver_core.solvers.scalable import MIP_RETRY_GROWTH, MIP_TRIAL_SLOWDOWN, _mip_trial_due
+
+    slow = MIP_TRIAL_SLOWDOWN * 580.0
+    assert not _mip_trial_due(0, 0, 1.0, 580.0)  # no plans
+    assert not _mip_trial_due(1371, 0, 580.0, 580.0)  # the sweeps save as much as at first
+    assert not _mip_trial_due(1371, 0, 1.01 * slow, 580.0)
+    assert _mip_trial_due(1371, 0, slow, 580.0)
+    assert not _mip_trial_due(int(MIP_RETRY_GROWTH * 1000) - 1, 1000, 0.0, 580.0)  # too few new plans
+    assert _mip_trial_due(int(MIP_RETRY_GROWTH * 1000), 1000, 0.0, 580.0)

@@ -28,6 +28,7 @@ import numpy as np
 from solver_core.costtogo import cost_to_go
 from solver_core.discretise import CarSetup, Discretisation, VehicleTables
 from solver_core.lagrange.kernels import backward_layers, forward_walk
+from solver_core.lagrange.memory import fresh_memory
 from solver_core.vehicle import Vehicle
 
 INF = np.inf
@@ -198,7 +199,8 @@ class Engine:
             vctg[:, :, g] = cost_to_go(disc, blk.vehicle, dest, arr)
         blk.vctg = vctg
         started = time.perf_counter()
-        blk.V = np.full((H + 1, N, Lp, G), INF, dtype=self.dtype)
+        blk.V = fresh_memory((H + 1) * N * Lp * G, self.dtype).reshape(H + 1, N, Lp, G)
+        blk.V.fill(INF)
         # fresh memory's first touch can cost more than a backward pass over it (measured 2.2 s per GB
         # on a VM that hands freed pages back to its host): what the waited-steps DP's slices will cost
         self.fresh_s_per_byte = max(self.fresh_s_per_byte, (time.perf_counter() - started) / max(1, blk.V.nbytes))
@@ -370,10 +372,15 @@ class Engine:
             waited_before = int(self.w0[cs].max(initial=0))
             fresh = into is None
             if keep:  # pages untouched until each pass fills its slice (its first touch timed with it)
-                stack = np.empty((cap + 1, *blk.V.shape), dtype=f) if into is None else into[b]
+                stack = (fresh_memory((cap + 1) * blk.V.size, f).reshape(cap + 1, *blk.V.shape) if into is None
+                         else into[b])
                 kept.append(stack)
             else:
-                spare = np.full(blk.V.shape, INF, dtype=f) if scratch is None else scratch[b]
+                if scratch is None:
+                    spare = fresh_memory(blk.V.size, f).reshape(blk.V.shape)
+                    spare.fill(INF)
+                else:
+                    spare = scratch[b]
             after: np.ndarray | None = None  # slice s + 1, where a wait from slice s leads (none from cap)
             for s in range(cap, -1, -1):
                 started = time.perf_counter()

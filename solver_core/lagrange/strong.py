@@ -30,6 +30,7 @@ import numpy as np
 from solver_core.lagrange.bundle import ProximalBundle
 from solver_core.lagrange.core import INF, K_WAIT, Engine
 from solver_core.lagrange.improve import evaluate
+from solver_core.lagrange.memory import fresh_memory
 from solver_core.lagrange.waited import waited_rows
 
 #: The first step's fraction of each block's Polyak step: the target is a plan's cost, well above the
@@ -55,9 +56,10 @@ TAIL_DAMP = 0.5
 
 
 #: The memory of the last solve's slices, kept for the next one in this process (the RHC loop's next
-#: tick): the first touch of fresh memory costs 1.2-1.5 s for 0.5 GB on this VM, filling touched
-#: memory again 0.1 s (0.39 s for 276 MB in a solve's parent process, whose pages the search child
-#: shares copy-on-write, against 1.34 s fresh). The spare is at most WAITED_MAX_BYTES of
+#: tick): the first touch of fresh memory costs 0.17-0.33 s for 0.5 GB on this VM in small pages
+#: (`memory.fresh_memory`; 1.2-1.5 s in huge pages), filling touched memory again 0.06-0.1 s. It is
+#: wiped in a forked search child, so filling it after the fork copies no shared page (it had cost
+#: 0.39 s for 276 MB). The spare is at most WAITED_MAX_BYTES of
 #: `solvers/scalable.py` (the cap keeps the slices within it), held on top of whatever else a later
 #: solve allocates, until `release_slices`. A solve that finds it in use (another thread's) allocates
 #: its own. `release_slices` waits for the lock: not to be called from inside `strong_prices`.
@@ -77,7 +79,7 @@ def slice_stacks(eng: Engine, cap: int) -> Iterator[list[np.ndarray]]:
         if not _holds(flat, eng, cap):
             if mine:
                 _spare[0] = flat = None  # freed before the new one is allocated
-            flat = np.empty(sum(sizes), dtype=eng.dtype)
+            flat = fresh_memory(sum(sizes), eng.dtype, wipe_on_fork=True)  # no search child reads it
             if mine:
                 _spare[0] = flat
         stacks, at = [], 0

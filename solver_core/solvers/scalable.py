@@ -75,6 +75,10 @@ SEARCH_SWEEPS = 1
 MIP_TRIAL = 0.5
 #: A pool this many times as large as at the last round of MIPs is tried anew (plans came since).
 MIP_RETRY_GROWTH = 2.0
+#: ... and no round of MIPs is tried before the sweeps save at most this share of what the first
+#: station and destination sweeps saved per second: while they still save much more than a round can
+#: (Irish 1000 cars, seed 1: sweeps 580 then 165 a second, a round from an early pool 39 a second).
+MIP_TRIAL_SLOWDOWN = 1.0 / 3.0
 #: Part of the price share given to price iterations on the relaxation with waiting priced per path
 #: (`lagrange.strong`); the first part goes to the price iterations with a shared waiting price,
 #: which are 5-25 times cheaper and reach the target alone on light loads (Irish 10 / 100 cars: 1.0
@@ -579,6 +583,7 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
                               engines=engines)
     mip_rate = 0.0  # cost saved per second by the last MIP round
     tried_at = 0  # the pool's size at the last round (0: untried; a pool half as large again is tried anew)
+    first_rate = None  # cost the first station and destination sweeps saved per second
     while last and not enough(searched) and time.perf_counter() < until:
         fresh = fed()
         started, entered = time.perf_counter(), searched.cost
@@ -588,7 +593,8 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
             n_acc += more
         sweeps_s = time.perf_counter() - started
         sweeps_rate = (entered - searched.cost) / max(sweeps_s, 1e-9)
-        trial = pool.size > 0 and pool.size >= MIP_RETRY_GROWTH * tried_at
+        first_rate = sweeps_rate if first_rate is None else first_rate
+        trial = _mip_trial_due(pool.size, tried_at, sweeps_rate, first_rate)
         if pool.size and (trial or mip_rate >= sweeps_rate) and not enough(searched):
             # for as long as the sweeps took (a trial: MIP_TRIAL of that)
             tried_at = pool.size if trial else tried_at
@@ -610,6 +616,14 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
             break
         searched, _ = mip_round(searched, until - time.perf_counter())
     return plan_rows(searched), n_acc, n_mip, n_lns, pool.size
+
+
+def _mip_trial_due(pool_size: int, tried_at: int, sweeps_rate: float, first_rate: float) -> bool:
+    """Whether the local search tries a round of MIPs over the generated plans now: a pool of plans
+    MIP_RETRY_GROWTH times as large as at the last round (any pool before the first), once the sweeps
+    save at most MIP_TRIAL_SLOWDOWN of what the first sweeps saved per second (`sweeps_rate` against
+    `first_rate`)."""
+    return pool_size > 0 and pool_size >= MIP_RETRY_GROWTH * tried_at and sweeps_rate <= MIP_TRIAL_SLOWDOWN * first_rate
 
 
 def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_start: WarmStart | None = None,

@@ -1,0 +1,38 @@
+"""Untouched memory for the value tensors, in small pages.
+
+numpy asks the kernel for huge pages on large arrays (madvise), and where the kernel has none free it
+compacts memory at the first touch (THP defrag `madvise`): 1.3 s for the 0.6 GB of slices of a 5 s
+solve at 1000 Irish cars, against 0.17-0.33 s in small pages, with the backward passes no slower
+(0.14-0.17 s a waited-steps DP either way; 2026-12-17).
+"""
+
+from __future__ import annotations
+
+import mmap
+import sys
+from contextlib import suppress
+
+import numpy as np
+
+#: Whether `fresh_memory` maps small pages (else numpy's own allocation).
+SMALL_PAGES = True
+#: Linux's MADV_WIPEONFORK (since 4.14), which Python's mmap module names only from 3.12.
+_WIPEONFORK = 18 if sys.platform.startswith("linux") else None
+
+
+def fresh_memory(size: int, dtype: np.dtype | type, *, wipe_on_fork: bool = False) -> np.ndarray:
+    """`size` untouched elements of `dtype`, in small pages (SMALL_PAGES). With `wipe_on_fork` a forked
+    child sees zeros there instead of sharing the pages: for memory no child reads, whose next fill
+    in this process would otherwise copy every page the child shares (0.24 s against 0.06 s for
+    0.4 GB)."""
+    if not SMALL_PAGES or size == 0:
+        return np.empty(size, dtype=dtype)
+    mem = mmap.mmap(-1, size * np.dtype(dtype).itemsize, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+    advice = [getattr(mmap, "MADV_NOHUGEPAGE", None)]
+    if wipe_on_fork:
+        advice.append(getattr(mmap, "MADV_WIPEONFORK", _WIPEONFORK))
+    for a in advice:
+        if a is not None:
+            with suppress(OSError):  # a kernel without it: its default
+                mem.madvise(a)
+    return np.frombuffer(mem, dtype=dtype, count=size)

@@ -1,0 +1,55 @@
+"""The value tensors' memory (`solver_core.lagrange.memory`): small pages, and wiped in a forked child
+where asked, so the parent's next fill copies no shared page."""
+
+from __future__ import annotations
+
+import mmap
+import os
+import sys
+
+import numpy as np
+import pytest
+
+from solver_core.lagrange import memory
+from solver_core.lagrange.memory import fresh_memory
+
+
+def _child_reads(a: np.ndarray) -> float:
+    """The sum of `a` as a forked child sees it (sent back through a pipe)."""
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover - the child
+        os.close(r)
+        os.write(w, repr(float(a.sum())).encode())
+        os._exit(0)
+    os.close(w)
+    got = os.read(r, 100)
+    os.close(r)
+    os.waitpid(pid, 0)
+    return float(got)
+
+
+def test_fresh_memory_holds_what_is_written_and_is_shared_with_a_child_unless_wiped() -> None:
+    a = fresh_memory(1000, np.float32)
+    assert a.shape == (1000,) and a.dtype == np.float32 and a.flags.writeable
+    assert isinstance(a.base, memoryview) and isinstance(a.base.obj, mmap.mmap)  # its own mapping
+    a.fill(2.0)
+    v = a.reshape(10, 100)  # views keep the mapping alive
+    del a
+    assert float(v.sum()) == 2000.0
+    if not hasattr(os, "fork"):
+        pytest.skip("no fork on this platform")
+    assert _child_reads(v) == 2000.0  # an ordinary mapping: the child shares the pages
+    w = fresh_memory(1000, np.float64, wipe_on_fork=True)
+    w.fill(3.0)
+    assert float(w.sum()) == 3000.0
+    if sys.platform.startswith("linux"):
+        assert _child_reads(w) == 0.0  # MADV_WIPEONFORK (Linux 4.14+): the child sees zeros
+    assert float(w.sum()) == 3000.0  # and this process keeps its values
+
+
+def test_fresh_memory_without_small_pages_is_numpys(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    monkeypatch.setattr(memory, "SMALL_PAGES", False)
+    a = fresh_memory(10, np.float32)
+    assert a.base is None and a.size == 10  # numpy's own allocation
+    assert fresh_memory(0, np.float32).size == 0
