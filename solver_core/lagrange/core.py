@@ -201,8 +201,9 @@ class Engine:
         started = time.perf_counter()
         blk.V = fresh_memory((H + 1) * N * Lp * G, self.dtype).reshape(H + 1, N, Lp, G)
         blk.V.fill(INF)
-        # fresh memory's first touch can cost more than a backward pass over it (measured 2.2 s per GB
-        # on a VM that hands freed pages back to its host): what the waited-steps DP's slices will cost
+        # fresh memory's first touch can cost more than a backward pass over it (0.3-0.7 s per GB in
+        # small pages here, 2.2 s in huge pages): what the waited-steps DP's slices, mapped the same
+        # way (`memory.fresh_memory`), will cost
         self.fresh_s_per_byte = max(self.fresh_s_per_byte, (time.perf_counter() - started) / max(1, blk.V.nbytes))
         key = (blk.vehicle, np.dtype(self.dtype).str)
         cached = disc.engine_arrays.get(key)

@@ -25,7 +25,7 @@ def fresh_memory(size: int, dtype: np.dtype | type, *, wipe_on_fork: bool = Fals
     child sees zeros there instead of sharing the pages: for memory no child reads, whose next fill
     in this process would otherwise copy every page the child shares (0.24 s against 0.06 s for
     0.4 GB)."""
-    if not SMALL_PAGES or size == 0:
+    if not SMALL_PAGES or size == 0 or not hasattr(mmap, "MAP_ANONYMOUS"):  # (Windows: numpy's own)
         return np.empty(size, dtype=dtype)
     mem = mmap.mmap(-1, size * np.dtype(dtype).itemsize, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
     advice = [getattr(mmap, "MADV_NOHUGEPAGE", None)]
