@@ -176,3 +176,37 @@ def test_the_search_adds_plans_only_while_its_time_lasts(monkeypatch) -> None:  
     scalable._search(eng, start, started + 0.3, lambda plan: False, last=True,
                      plans=lambda: [handed.pop() for _ in range(len(handed))], ready=lambda: False)
     assert time.perf_counter() - started < 2.0
+
+
+def test_the_pool_makes_columns_only_of_plans_not_offered_before() -> None:
+    """Plans offered again (the same rows for a car) are skipped before any column is made, and the
+    pool holds exactly the distinct columns that making every car's column each time gives."""
+    eng, _, generated = _generated(congested_sioux_falls())
+    pool = PlanPool(eng)
+    reference: list[dict[tuple[float, bytes, bytes, bytes], object]] = [{} for _ in range(eng.n_cars)]
+    for r in generated + generated[:2]:  # the first two again: nothing new
+        pool.add(r)
+        for col in columns_of(eng, r, np.unique(r[:, 0])):
+            reference[col.car].setdefault(col.key, col)
+    assert [set(p) for p in pool.plans] == [set(p) for p in reference]
+    assert pool.add(generated[0]) == 0 and pool.add(generated[-1][::-1].copy()) == 0  # row order is no matter
+    assert len(pool.seen) >= pool.size
+
+
+def test_row_fingerprints_tell_plans_apart() -> None:
+    """One fingerprint per car; the same rows in another order give the same, a change in any column
+    after the car (step, kind, argument, node, level) or one row fewer gives another."""
+    _, rows, _ = _generated(congested_sioux_falls(), iterations=1)
+    rows = rows[np.argsort(rows[:, 0], kind="stable")]
+    cars, prints = poolmip.row_fingerprints(rows)
+    assert np.array_equal(cars, np.unique(rows[:, 0])) and prints.dtype == np.uint64
+    first = rows[rows[:, 0] == cars[0]]
+    _, again = poolmip.row_fingerprints(first[::-1].copy())
+    assert again[0] == prints[0]
+    for col in range(1, 6):
+        changed = first.copy()
+        changed[-1, col] += 1
+        assert poolmip.row_fingerprints(changed)[1][0] != prints[0]
+    if first.shape[0] > 1:
+        assert poolmip.row_fingerprints(first[:-1])[1][0] != prints[0]
+    assert poolmip.row_fingerprints(rows[:0])[0].size == 0

@@ -36,6 +36,31 @@ MAX_CARS = 80
 MIP_SECONDS = 0.3
 
 
+#: Odd 64-bit multipliers of a decision row's columns after the car (step, kind, argument, node,
+#: level) in `row_fingerprints`.
+_ROW_MULTIPLIERS = np.array([0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9,
+                             0xD6E8FEB86659FD93, 0xFF51AFD7ED558CCD], dtype=np.uint64)
+
+
+def row_fingerprints(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(cars, a 64-bit fingerprint of each car's rows) for decision `rows` sorted by car: each row
+    mixed (splitmix64's finaliser) and summed per car with the car's row count. Two plans of a car
+    with the same fingerprint are taken as one: a collision (about 2^-64 a pair) would only leave a
+    candidate plan out of the pool."""
+    if rows.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.uint64)
+    starts = np.flatnonzero(np.r_[True, rows[1:, 0] != rows[:-1, 0]])
+    with np.errstate(over="ignore"):
+        x = (rows[:, 1:6].astype(np.uint64) * _ROW_MULTIPLIERS).sum(axis=1, dtype=np.uint64)
+        x ^= x >> np.uint64(30)
+        x *= np.uint64(0xBF58476D1CE4E5B9)
+        x ^= x >> np.uint64(27)
+        x *= np.uint64(0x94D049BB133111EB)
+        x ^= x >> np.uint64(31)
+        prints = np.add.reduceat(x, starts, dtype=np.uint64) + np.diff(np.r_[starts, rows.shape[0]]).astype(np.uint64)
+    return rows[starts, 0], prints
+
+
 @dataclass
 class PlanPool:
     """Each car's distinct plans generated so far (as master columns), and per station the cars with
@@ -46,17 +71,30 @@ class PlanPool:
     at_station: dict[int, set[int]] = field(init=False)  # station node -> cars
     version: np.ndarray = field(init=False)  # per car: plans added
 
+    seen: set[tuple[int, int]] = field(init=False)  # (car, `row_fingerprints`) of every plan offered
+
     def __post_init__(self) -> None:
         self.plans = [{} for _ in range(self.eng.n_cars)]
         self.at_station = {}
         self.version = np.zeros(self.eng.n_cars, dtype=np.int64)
+        self.seen = set()
 
     def add(self, rows: np.ndarray) -> int:
         """Add the plans in decision `rows` (every car's, as a price iteration's best responses);
-        returns how many were new."""
+        returns how many were new. Only cars whose rows were not offered before become columns: late
+        iterations change few cars' plans (3-5 of 1879 at Sioux Falls 2000 cars), and making every
+        car's column had cost 21 ms a call there."""
         eng = self.eng
+        rows = rows[np.argsort(rows[:, 0], kind="stable")]
+        cars, prints = row_fingerprints(rows)
+        fresh = [i for i, key in enumerate(zip(cars.tolist(), prints.tolist(), strict=True)) if key not in self.seen]
+        if not fresh:
+            return 0
+        self.seen.update(zip(cars[fresh].tolist(), prints[fresh].tolist(), strict=True))
+        if len(fresh) < cars.size:
+            rows = rows[np.isin(rows[:, 0], cars[fresh])]
         new = 0
-        for col in columns_of(eng, rows, np.unique(rows[:, 0])):
+        for col in columns_of(eng, rows, cars[fresh]):
             key = col.key
             mine = self.plans[col.car]
             if key in mine:
