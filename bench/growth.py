@@ -88,7 +88,7 @@ def measure(network: str, n_cars: int, seed: int) -> dict[str, float]:
                                                           status=status, objective=None, bound=None,
                                                           wall_seconds=0.0))
     out["served"] = float(len(setups))
-    out["groups"] = float(sum(b.G for b in eng.blocks))
+    out["groups"] = float(sum(b.real for b in eng.blocks))
     return out
 
 

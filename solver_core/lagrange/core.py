@@ -32,6 +32,10 @@ from solver_core.lagrange.memory import fresh_memory
 from solver_core.vehicle import Vehicle
 
 INF = np.inf
+#: Blocks of at least this many groups are padded to a multiple of it (groups innermost in the value
+#: tensors: the compiled passes' vector loops then have no scalar remainder). A pass at 1000 Irish
+#: cars took 12.0 ms with 64 groups against 15.7 ms with its 59 (AVX-512 Xeon, 2026-12-17).
+GROUP_LANES = 8
 #: relative rounding of a value read from float32 value tensors (at most 2H roundings of 6e-8 each
 #: along a path); a lower bound computed from them is lowered by this fraction.
 VALUE_RTOL = 2e-5
@@ -61,6 +65,7 @@ class Block:
     cc: np.ndarray = field(repr=False, default=None)  # (S, H, Dmax+1) charge cost of d levels
     dest: np.ndarray = field(repr=False, default=None)  # (G,) destination node per group
     arr: np.ndarray = field(repr=False, default=None)  # (G,) arrival level per group
+    real: int = 0  # groups with cars: the first `real`; the rest pad G to whole vector lanes
 
     @property
     def G(self) -> int:
@@ -140,6 +145,9 @@ class Engine:
             self.block_of[c] = b
             self.group_of[c] = gi
         for blk in self.blocks:
+            blk.real = blk.G
+            if blk.G >= GROUP_LANES:  # whole vector lanes: copies of the last group, with no cars
+                blk.keys += [blk.keys[-1]] * (-blk.G % GROUP_LANES)
             self._finish_block(blk)
         self.start_step = np.array([min(s.start_step, H) for s in setups], dtype=np.int64)
         self.start_node = np.array([s.start_node for s in setups], dtype=np.int64)

@@ -674,7 +674,7 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
                                   bound=None, wall_seconds=time.perf_counter() - t0, notes=notes)
         return sched, WarmStart()
     eng = Engine(disc, setups)
-    notes.append(f"{sum(b.G for b in eng.blocks)} (vehicle, destination) groups in {len(eng.blocks)} vehicle types")
+    notes.append(f"{sum(b.real for b in eng.blocks)} (vehicle, destination) groups in {len(eng.blocks)} vehicle types")
     best = _Best()
     keep = {}
     if warm_start is not None:
