@@ -172,3 +172,30 @@ def test_priced_drive_costs_sum_mu_over_each_arcs_steps(data_dir) -> None:  # ty
     np.testing.assert_allclose(priced, want, rtol=1e-12, atol=1e-9)
     assert np.array_equal(eng.drive_costs(None), base)
     assert (eng.tau > 1).any() and not np.array_equal(priced, base)
+
+
+def test_padded_groups_change_no_value_and_no_plan(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Blocks padded to whole vector lanes (`core.GROUP_LANES`, copies of the last group with no cars)
+    give every car the same value, the same bound and the same plans, shared and waited-steps DP
+    alike, as the unpadded engine."""
+    from solver_core.lagrange import core
+    from solver_core.lagrange.strong import best_responses
+    from tests.relaxation_cases import congested_sioux_falls, selfish_engine
+
+    p = congested_sioux_falls()
+    padded, _ = selfish_engine(p)
+    monkeypatch.setattr(core, "GROUP_LANES", 10**6)
+    plain, _ = selfish_engine(p)
+    assert [b.real for b in padded.blocks] == [b.G for b in plain.blocks]
+    assert any(b.real < b.G for b in padded.blocks) and all(b.G % 8 == 0 for b in padded.blocks)
+    for eng in (padded, plain):
+        eng.lam = np.where(np.arange(eng.H)[None, :] % 4 == 0, 30.0, -4.0) * np.ones((eng.st_all.size, 1))
+        eng.mu = eng.mu + 0.2
+        eng.backward()
+    assert np.array_equal(padded.car_values(), plain.car_values())
+    sub_a, sub_b = padded.sub_values()[0], plain.sub_values()[0]
+    assert padded.lower_bound(padded.car_values(), sub_a) == plain.lower_bound(plain.car_values(), sub_b)
+    wa, wb = padded.waited_values(5), plain.waited_values(5)
+    assert wa is not None and wb is not None and np.array_equal(wa[0], wb[0])
+    for got, want in zip(best_responses(padded, wa[1]), best_responses(plain, wb[1]), strict=True):
+        assert np.array_equal(got, want)
