@@ -432,3 +432,17 @@ def test_capacity_walk_gives_a_valid_plan_where_the_relaxation_overfills_station
                           wall_seconds=0.0, notes=[])
     assert check_schedule(p, s) == []
     assert s.objective == pytest.approx(plan.cost, rel=1e-9)
+
+
+def test_touching_the_slices_leaves_them_as_the_spare(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """`touch_slices` leaves spare memory that holds those slices (a later `slice_stacks` uses it)."""
+    eng, _ = selfish_engine(congested_sioux_falls())
+    strong.release_slices()
+    assert not strong.spare_fits(eng, 3)
+    strong.touch_slices(eng, 3)
+    kept = strong._spare[0]
+    assert kept is not None and strong.spare_fits(eng, 3) and not strong.spare_fits(eng, 30)
+    with strong.slice_stacks(eng, 2) as stacks:
+        assert all(np.isinf(s).all() for s in stacks)
+    assert strong._spare[0] is kept  # used again, not reallocated
+    strong.release_slices()

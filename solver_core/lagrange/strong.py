@@ -94,6 +94,13 @@ def slice_stacks(eng: Engine, cap: int) -> Iterator[list[np.ndarray]]:
             _spare_lock.release()
 
 
+def touch_slices(eng: Engine, cap: int) -> None:
+    """The spare slice memory made to hold cap + 1 slices of every block of `eng` now (touched, INF),
+    so that a `slice_stacks` of them later pays no first touch."""
+    with slice_stacks(eng, cap):
+        pass
+
+
 def _holds(flat: np.ndarray | None, eng: Engine, cap: int) -> bool:
     """Whether the memory `flat` can hold the cap + 1 slices of every block of `eng` (`slice_stacks`)."""
     return flat is not None and flat.dtype == eng.dtype and flat.size * flat.itemsize >= (cap + 1) * eng.tensor_bytes

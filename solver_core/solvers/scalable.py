@@ -43,7 +43,7 @@ from solver_core.lagrange.core import K_CHARGE, K_DRIVE, K_WAIT, Engine, SimResu
 from solver_core.lagrange.improve import evaluate, improve, plan_rows
 from solver_core.lagrange.kernels import warm_up
 from solver_core.lagrange.poolmip import MipSearch, PlanPool
-from solver_core.lagrange.strong import slice_stacks, spare_fits, strong_prices
+from solver_core.lagrange.strong import spare_fits, strong_prices, touch_slices
 from solver_core.lagrange.waited import ruin_recreate
 from solver_core.plan import assemble_schedule
 from solver_core.problem import Problem
@@ -429,7 +429,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     nothing. `post` is shown the plans of every stronger price iteration (the search's MIPs choose
     among them)."""
     window = STRONG_SHARE * share
-    waited_cost = _waited_cost(eng, dual, 1)
+    waited_cost = _waited_cost(eng, dual, _scratch_fresh(eng))  # no first touch where the spare holds it
     cap = _strong_cap(eng, dual, window, best.sim)
     strong_cost, each = _strong_cost(eng, dual, cap), _strong_cost(eng, dual, cap, fresh=False)
     fits = STRONG_MIN_ITERATIONS * each + strong_cost <= window
@@ -437,8 +437,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     if mode == "waited" and _scratch_fresh(eng):
         # its second tensor touched now, in the price iterations' time, not at the end where a first
         # touch slower than measured would make it end past the deadline
-        with slice_stacks(eng, 0):
-            pass
+        touch_slices(eng, 0)
         waited_cost = _waited_cost(eng, dual, 0)
     reserve = window if mode == "strong" else waited_cost if mode == "waited" else 0.0
     first_lower = dual.lower
