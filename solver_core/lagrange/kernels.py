@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath={"nnan"})
 def backward_layers(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, chc: np.ndarray, ch_row: np.ndarray,
                     gain: np.ndarray, out_pad: np.ndarray, tau: np.ndarray, head: np.ndarray, cons: np.ndarray,
                     dc: np.ndarray, dest: np.ndarray, arr: np.ndarray, first_step: np.ndarray, lmin: int, P: int,
@@ -31,7 +31,10 @@ def backward_layers(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, chc: 
     The group loops take `np.minimum`, not `min`: LLVM turns `best[g] = min(best[g], x)` into a
     compare and a masked store (vmaskmovps), which this AMD EPYC executes slowly; np.minimum compiles
     to a blend and a plain store, and the pass took 18.9 ms instead of 38.5 ms at 1000 Irish cars
-    (Sioux Falls 5.7 against 9.4, Chicago-Sketch 86 against 151; the same values bit for bit)."""
+    (Sioux Falls 5.7 against 9.4, Chicago-Sketch 86 against 151; the same values bit for bit).
+    Compiled assuming no NaN (`fastmath={"nnan"}`): np.minimum then needs no NaN test, 15 % faster
+    (1000 Irish cars, 64 groups: 10.0-10.2 ms against 11.8-11.9 ms), the same values bit for bit. No
+    NaN arises: the values are finite or +INF and every cost added to them finite or +INF."""
     N = V.shape[1]
     G = V.shape[3]
     Dmax = chc.shape[2] - 1
