@@ -14,6 +14,13 @@ from solver_core.lagrange import memory
 from solver_core.lagrange.memory import fresh_memory
 
 
+def _owner(a: np.ndarray) -> object:
+    """What finally holds `a`'s memory: an mmap for a mapping of its own, else numpy's own array."""
+    while isinstance(a.base, np.ndarray):
+        a = a.base
+    return a.base.obj if isinstance(a.base, memoryview) else a
+
+
 def _child_reads(a: np.ndarray) -> float:
     """The sum of `a` as a forked child sees it (sent back through a pipe)."""
     r, w = os.pipe()
@@ -32,7 +39,7 @@ def _child_reads(a: np.ndarray) -> float:
 def test_fresh_memory_holds_what_is_written_and_is_shared_with_a_child_unless_wiped() -> None:
     a = fresh_memory(1000, np.float32)
     assert a.shape == (1000,) and a.dtype == np.float32 and a.flags.writeable
-    assert isinstance(a.base, memoryview) and isinstance(a.base.obj, mmap.mmap)  # its own mapping
+    assert isinstance(_owner(a), mmap.mmap)  # its own mapping
     a.fill(2.0)
     v = a.reshape(10, 100)  # views keep the mapping alive
     del a
@@ -51,5 +58,11 @@ def test_fresh_memory_holds_what_is_written_and_is_shared_with_a_child_unless_wi
 def test_fresh_memory_without_small_pages_is_numpys(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     monkeypatch.setattr(memory, "SMALL_PAGES", False)
     a = fresh_memory(10, np.float32)
-    assert a.base is None and a.size == 10  # numpy's own allocation
+    assert isinstance(_owner(a), np.ndarray) and a.size == 10  # numpy's own allocation
     assert fresh_memory(0, np.float32).size == 0
+
+
+def test_fresh_memory_has_the_shape_asked_and_the_fill() -> None:
+    a = fresh_memory((2, 3, 4), np.float32, fill=np.inf)
+    assert a.shape == (2, 3, 4) and a.dtype == np.float32 and np.isinf(a).all()
+    assert isinstance(_owner(a), mmap.mmap)

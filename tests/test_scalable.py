@@ -427,9 +427,10 @@ def test_a_slow_finish_is_timed_and_kept_time_for(monkeypatch) -> None:  # type:
     """On a machine slow now (here: the schedule's assembly made slower per car) the solve still ends
     within its budget: the finish's per-car work is timed on the start plan (`_finish_probe`, which
     sees the slowdown on its sample) and FINISH_PROBE_RATIO times that is kept after the search's
-    deadline, up to FINISH_PROBE_SHARE of the budget. With only the fixed part kept this solve would
-    end about 0.6 s past its budget (the assembly's delay). The bound allows 0.2 s more than the
-    budget for the work outside the solver's own clock (its BLAS thread limit) on a loaded machine."""
+    deadline, up to FINISH_PROBE_SHARE of the budget. With only the fixed part kept (the ratio set to
+    0) this solve ended at 4.40 s, past the allowance (measured 2026-12-17). The bound allows 0.2 s
+    more than the budget for the work outside the solver's own clock (its BLAS thread limit) on a
+    loaded machine."""
     import time
 
     import solver_core.solvers.scalable as scalable

@@ -252,7 +252,7 @@ def test_bound_at_their_best_prices_with_more_waited_steps_is_below_the_optimum(
     strong_bound = float(strong_note.split(" bound ")[1].split(" ")[0])
     assert 2 < final_cap <= 2 + scalable.FINAL_EXTRA_CAP
     assert final <= optimum + 1e-6 * abs(optimum)
-    assert s.bound is not None and s.bound == pytest.approx(max(s.bound, final, strong_bound), abs=0.01)
+    assert s.bound is not None and s.bound >= max(final, strong_bound) - 0.01  # the best it found
     assert not check_schedule(p, s)
 
 

@@ -207,8 +207,7 @@ class Engine:
             vctg[:, :, g] = cost_to_go(disc, blk.vehicle, dest, arr)
         blk.vctg = vctg
         started = time.perf_counter()
-        blk.V = fresh_memory((H + 1) * N * Lp * G, self.dtype).reshape(H + 1, N, Lp, G)
-        blk.V.fill(INF)
+        blk.V = fresh_memory((H + 1, N, Lp, G), self.dtype, fill=INF)
         # fresh memory's first touch can cost more than a backward pass over it (0.3-0.7 s per GB in
         # small pages here, 2.2 s in huge pages): what the waited-steps DP's slices, mapped the same
         # way (`memory.fresh_memory`), will cost
@@ -381,15 +380,10 @@ class Engine:
             waited_before = int(self.w0[cs].max(initial=0))
             fresh = into is None
             if keep:  # pages untouched until each pass fills its slice (its first touch timed with it)
-                stack = (fresh_memory((cap + 1) * blk.V.size, f).reshape(cap + 1, *blk.V.shape) if into is None
-                         else into[b])
+                stack = fresh_memory((cap + 1, *blk.V.shape), f) if into is None else into[b]
                 kept.append(stack)
             else:
-                if scratch is None:
-                    spare = fresh_memory(blk.V.size, f).reshape(blk.V.shape)
-                    spare.fill(INF)
-                else:
-                    spare = scratch[b]
+                spare = fresh_memory(blk.V.shape, f, fill=INF) if scratch is None else scratch[b]
             after: np.ndarray | None = None  # slice s + 1, where a wait from slice s leads (none from cap)
             for s in range(cap, -1, -1):
                 started = time.perf_counter()

@@ -20,11 +20,20 @@ SMALL_PAGES = True
 _WIPEONFORK = 18 if sys.platform.startswith("linux") else None
 
 
-def fresh_memory(size: int, dtype: np.dtype | type, *, wipe_on_fork: bool = False) -> np.ndarray:
-    """`size` untouched elements of `dtype`, in small pages (SMALL_PAGES). With `wipe_on_fork` a forked
-    child sees zeros there instead of sharing the pages: for memory no child reads, whose next fill
-    in this process would otherwise copy every page the child shares (0.24 s against 0.06 s for
-    0.4 GB)."""
+def fresh_memory(shape: int | tuple[int, ...], dtype: np.dtype | type, *, fill: float | None = None,
+                 wipe_on_fork: bool = False) -> np.ndarray:
+    """An array of `shape` and `dtype` in small pages (SMALL_PAGES), untouched, or filled with `fill`.
+    With `wipe_on_fork` a forked child sees zeros there instead of sharing the pages: for memory no
+    child reads, whose next fill in this process would otherwise copy every page the child shares
+    (0.24 s against 0.06 s for 0.4 GB)."""
+    out = _untouched(int(np.prod(shape)), dtype, wipe_on_fork).reshape(shape)
+    if fill is not None:
+        out.fill(fill)
+    return out
+
+
+def _untouched(size: int, dtype: np.dtype | type, wipe_on_fork: bool) -> np.ndarray:
+    """`size` untouched elements, mapped as `fresh_memory` says."""
     if not SMALL_PAGES or size == 0 or not hasattr(mmap, "MAP_ANONYMOUS"):  # (Windows: numpy's own)
         return np.empty(size, dtype=dtype)
     mem = mmap.mmap(-1, size * np.dtype(dtype).itemsize, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)

@@ -101,12 +101,12 @@ STRONG_METHOD = "bundle"
 #: bound they level off at, but each iteration costs cap + 1 backward passes), fewer only where
 #: WAITED_MAX_BYTES would not hold cap + 1 value tensors. Fixed caps, seed 1: Irish 1000 cars / 5 s
 #: 8.3 % with 8, 9.1 % with 12; Irish 2000 / 15 s 12.2 % with 7, 11.1 % with 12; Sioux Falls 2000 /
-#: 15 s 14.0 % with 8, 11.5 % with 12, 10.7 % with 16.
+#: 15 s 14.0 % with 8, 11.5 % with 12, 10.7 % with 16. Not raised where it gives fewer: with tail
+#: prices and the bound taken again with FINAL_EXTRA_CAP more waited steps a lower cap's iterations
+#: bound as high (docs/scalable.md).
 STRONG_MIN_CAP = 4
 STRONG_MAX_CAP = 24
 STRONG_ITERATIONS = 16
-#: (Not raised where it gives fewer: with tail prices and the bound taken again with FINAL_EXTRA_CAP
-#: more waited steps a lower cap's iterations bound as high; docs/scalable.md.)
 #: They run only where this many fit in their window, their tensors' allocation included (else one
 #: waited-steps DP at the best prices): Chicago-Sketch at 1000 cars / 5 s, where memory allows 3
 #: waited steps (4 tensors of 245 MB), stated 2.4 % while they ran there (how many was not recorded)
@@ -429,12 +429,13 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     nothing. `post` is shown the plans of every stronger price iteration (the search's MIPs choose
     among them)."""
     window = STRONG_SHARE * share
-    waited_cost = _waited_cost(eng, dual, _scratch_fresh(eng))  # no first touch where the spare holds it
+    scratch_fresh = _scratch_fresh(eng)  # no first touch where the spare holds the second tensor
+    waited_cost = _waited_cost(eng, dual, scratch_fresh)
     cap = _strong_cap(eng, dual, window, best.sim)
     strong_cost, each = _strong_cost(eng, dual, cap), _strong_cost(eng, dual, cap, fresh=False)
     fits = STRONG_MIN_ITERATIONS * each + strong_cost <= window
     mode = "strong" if cap >= 2 and fits else "waited" if waited_cost <= window else ""
-    if mode == "waited" and _scratch_fresh(eng):
+    if mode == "waited" and scratch_fresh:
         # its second tensor touched now, in the price iterations' time, not at the end where a first
         # touch slower than measured would make it end past the deadline
         touch_slices(eng, 0)
