@@ -175,7 +175,7 @@ def test_priced_drive_costs_sum_mu_over_each_arcs_steps(data_dir) -> None:  # ty
 
 
 def test_padded_groups_change_no_value_and_no_plan(monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    """Blocks padded to whole vector lanes (`core.GROUP_LANES`, copies of the last group with no cars)
+    """Blocks padded to whole vector lanes (`core.PAD_FROM`, `core.GROUP_LANES`, copies of the last group with no cars)
     give every car the same value, the same bound and the same plans, shared and waited-steps DP
     alike, as the unpadded engine."""
     from solver_core.lagrange import core
@@ -184,10 +184,10 @@ def test_padded_groups_change_no_value_and_no_plan(monkeypatch) -> None:  # type
 
     p = congested_sioux_falls()
     padded, _ = selfish_engine(p)
-    monkeypatch.setattr(core, "GROUP_LANES", 10**6)
+    monkeypatch.setattr(core, "PAD_FROM", 10**6)
     plain, _ = selfish_engine(p)
     assert [b.real for b in padded.blocks] == [b.G for b in plain.blocks]
-    assert any(b.real < b.G for b in padded.blocks) and all(b.G % 8 == 0 for b in padded.blocks)
+    assert any(b.real < b.G for b in padded.blocks) and all(b.G % core.GROUP_LANES == 0 for b in padded.blocks)
     for eng in (padded, plain):
         eng.lam = np.where(np.arange(eng.H)[None, :] % 4 == 0, 30.0, -4.0) * np.ones((eng.st_all.size, 1))
         eng.mu = eng.mu + 0.2

@@ -32,10 +32,13 @@ from solver_core.lagrange.memory import fresh_memory
 from solver_core.vehicle import Vehicle
 
 INF = np.inf
-#: Blocks of at least this many groups are padded to a multiple of it (groups innermost in the value
-#: tensors: the compiled passes' vector loops then have no scalar remainder). A pass at 1000 Irish
-#: cars took 12.0 ms with 64 groups against 15.7 ms with its 59 (AVX-512 Xeon, 2026-12-17).
-GROUP_LANES = 8
+#: Blocks of at least PAD_FROM groups are padded to a multiple of GROUP_LANES (groups innermost in
+#: the value tensors: the compiled pass's vector loops, 8 floats wide and unrolled twice, then have no
+#: scalar remainder). A pass on AMD EPYC (Zen 3, 2026-12-18): Sioux Falls at 1000 cars 2.5 ms with 32
+#: groups against 3.4 ms with its 24, Chicago-Sketch 91 against 107 ms (the same 24 -> 32);
+#: 1000 Irish cars have 59 -> 64 groups either way (12.0 against 15.7 ms on an AVX-512 Xeon).
+PAD_FROM = 8
+GROUP_LANES = 16
 #: relative rounding of a value read from float32 value tensors (at most 2H roundings of 6e-8 each
 #: along a path); a lower bound computed from them is lowered by this fraction.
 VALUE_RTOL = 2e-5
@@ -146,7 +149,7 @@ class Engine:
             self.group_of[c] = gi
         for blk in self.blocks:
             blk.real = blk.G
-            if blk.G >= GROUP_LANES:  # whole vector lanes: copies of the last group, with no cars
+            if blk.G >= PAD_FROM:  # whole vector lanes: copies of the last group, with no cars
                 blk.keys += [blk.keys[-1]] * (-blk.G % GROUP_LANES)
             self._finish_block(blk)
         self.start_step = np.array([min(s.start_step, H) for s in setups], dtype=np.int64)
