@@ -30,6 +30,16 @@ def _tensors(eng: Engine) -> list[np.ndarray]:
     return [blk.V.copy() for blk in eng.blocks]
 
 
+def _computed(eng: Engine, blk, first_step: np.ndarray) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """Where a pass over `blk` writes, by (k, n, padded level): its live states from each node's
+    `first_step` on, and the horizon's layer (set by the caller)."""
+    m = np.zeros(blk.V.shape[:3], dtype=bool)
+    after = (np.arange(eng.H)[:, None] >= first_step[None, :])[:, :, None]
+    m[: eng.H, :, blk.P: blk.P + blk.L1] = blk.live & after
+    m[eng.H, :, blk.P: blk.P + blk.L1] = True
+    return m
+
+
 def _mid_run(data_dir) -> Problem:  # type: ignore[no-untyped-def]
     """Cars part-way through: on edges, having waited, some already charged (after 6 committed steps)."""
     p = sioux_falls(40, seed=2, chargers=1, departure_window_min=10)
@@ -52,13 +62,18 @@ def test_kernel_matches_numpy_reference(data_dir, make, dtype) -> None:  # type:
         blk.V[:, :, blk.P + blk.L1:] = np.inf
     eng.backward()
     got = _tensors(eng)
-    # the states no car can reach (before the node's first step) are skipped, the rest agree
-    reachable = np.arange(eng.H + 1)[:, None] >= eng.first_step[None, :]
-    assert 0 < reachable.sum() < reachable.size
-    assert any(np.isfinite(r[reachable]).sum() > 0 for r in ref)
-    for r, g in zip(ref, got, strict=True):
-        np.testing.assert_array_equal(r[reachable], g[reachable])
-    # so the cars' values (the bound) and their walks (the plans) are the same
+    # the states no car can reach (before the node's first step, or not live) are skipped (left at -1),
+    # the rest agree
+    reachable = [_computed(eng, blk, eng.first_step) for blk in eng.blocks]
+    after_first = np.arange(eng.H)[:, None] >= eng.first_step[None, :]
+    assert all(0 < m[: eng.H].sum() < after_first.sum() * blk.L1
+               for m, blk in zip(reachable, eng.blocks, strict=True))
+    assert any(np.isfinite(r[m]).sum() > 0 for r, m in zip(ref, reachable, strict=True))
+    for r, g, m in zip(ref, got, reachable, strict=True):
+        np.testing.assert_array_equal(r[m], g[m])
+        assert (g[: eng.H][~m[: eng.H]] == -1.0).any()
+    # so the cars' values (the bound) and their walks (the plans) are the same: no pass and no walk
+    # read a skipped state
     np.testing.assert_array_equal(eng.car_values(), ref_values)
     plan = eng.simulate(capacity=True, record=True)
     assert plan.cost == ref_plan.cost
@@ -69,15 +84,14 @@ def test_kernel_matches_numpy_reference(data_dir, make, dtype) -> None:  # type:
     got_waited = eng.waited_values(3)
     assert ref_waited is not None and got_waited is not None
     ref_w, got_w = ref_waited[1], got_waited[1]
-    steps = np.arange(eng.H + 1)[:, None]
     for b, (rs, gs) in enumerate(zip(ref_w, got_w, strict=True)):
         waited = int(eng.w0[eng._cars_of_block[b]].max(initial=0))  # the most any car had waited
         for s, (r, g) in enumerate(zip(rs, gs, strict=True)):
             # slice s: s - waited waits at least after the start
-            in_slice = steps >= np.minimum(eng.first_step + max(0, s - waited), eng.H)[None, :]
+            in_slice = _computed(eng, eng.blocks[b], np.minimum(eng.first_step + max(0, s - waited), eng.H))
             if s > waited:
-                assert in_slice.sum() < reachable.sum()  # these slices skip more
-                skipped = reachable & ~in_slice  # not computed: INF in fresh slices
+                assert in_slice.sum() < reachable[b].sum()  # these slices skip more
+                skipped = reachable[b] & ~in_slice  # not computed: INF in fresh slices
                 assert not np.array_equal(r[skipped], g[skipped])
             np.testing.assert_array_equal(r[in_slice], g[in_slice])
         assert not np.array_equal(rs[0], rs[3])  # the slices differ: waiting is priced per slice

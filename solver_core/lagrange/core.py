@@ -27,7 +27,7 @@ import numpy as np
 
 from solver_core.costtogo import cost_to_go
 from solver_core.discretise import CarSetup, Discretisation, VehicleTables
-from solver_core.lagrange.kernels import backward_layers, forward_walk
+from solver_core.lagrange.kernels import backward_layers, forward_walk, live_states
 from solver_core.lagrange.memory import fresh_memory
 from solver_core.vehicle import Vehicle
 
@@ -69,6 +69,7 @@ class Block:
     dest: np.ndarray = field(repr=False, default=None)  # (G,) destination node per group
     arr: np.ndarray = field(repr=False, default=None)  # (G,) arrival level per group
     real: int = 0  # groups with cars: the first `real`; the rest pad G to whole vector lanes
+    live: np.ndarray = field(repr=False, default=None)  # (H, N, L1) states its cars can be in (`live_states`)
 
     @property
     def G(self) -> int:
@@ -166,6 +167,10 @@ class Engine:
         self.lam = np.zeros((self.st_all.size, H))
         self.pi = [np.full(blk.G, self.w_wait) for blk in self.blocks]
         self._cars_of_block = [np.flatnonzero(self.block_of == b) for b in range(len(self.blocks))]
+        for blk, cs in zip(self.blocks, self._cars_of_block, strict=True):
+            # the backward passes skip the rest (at 1000 Irish cars a quarter of the states)
+            blk.live = live_states(self.start_step[cs], self.start_node[cs], self.start_level[cs], self.ch_row,
+                                   blk.gain, blk.Dmax, self.out_pad, self.tau, self.head, blk.cons, H, N, blk.L1)
         # the unpriced drive costs and, per (edge, step), the step the arc ends (capped at H)
         self._unpriced: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -309,8 +314,8 @@ class Engine:
             self._backward_block_numpy(blk, V, pi, dc[self.perm], chc, after_wait)
             return
         backward_layers(V, after_wait, pi, chc, self.ch_row, blk.gain, self.out_pad, self.tau, self.head, blk.cons,
-                        dc, blk.dest, blk.arr, self.first_step if first_step is None else first_step, blk.lmin,
-                        blk.P, blk.L1, self.H)
+                        dc, blk.dest, blk.arr, self.first_step if first_step is None else first_step, blk.live,
+                        blk.lmin, blk.P, blk.L1, self.H)
 
     def _backward_block_numpy(self, blk: Block, V: np.ndarray, pi: np.ndarray, dc: np.ndarray, chc: np.ndarray,
                               after_wait: np.ndarray) -> None:

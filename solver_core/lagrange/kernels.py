@@ -19,15 +19,17 @@ from numba import njit
 @njit(cache=True, nogil=True, fastmath={"nnan"})
 def backward_layers(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, chc: np.ndarray, ch_row: np.ndarray,
                     gain: np.ndarray, out_pad: np.ndarray, tau: np.ndarray, head: np.ndarray, cons: np.ndarray,
-                    dc: np.ndarray, dest: np.ndarray, arr: np.ndarray, first_step: np.ndarray, lmin: int, P: int,
-                    L1: int, H: int) -> None:  # pragma: no cover - compiled
+                    dc: np.ndarray, dest: np.ndarray, arr: np.ndarray, first_step: np.ndarray, live: np.ndarray,
+                    lmin: int, P: int, L1: int, H: int) -> None:  # pragma: no cover - compiled
     """Fill V[k, n, P + l, g] for k = H-1..0 (V[H] set by the caller): the cheapest of waiting (cost
     pi[g], into `after_wait[k+1]`), charging d levels at a station (chc[row, k, d], into V[k+1] d
     levels up, where the station gains d at level l) and driving an out-edge e (dc[e, k], into
     V[min(k+tau_e, H)] at l - cons_e); INF below lmin, 0 at the group's destination from its arrival
     level. Levels outside 0..L1-1 are the INF padding of V's level axis. States (k, n) with
     k < first_step[n] are left as they are: no car can be there, and a state that one can be in only
-    leads to such states (first_step[head] <= first_step[n] + tau_e).
+    leads to such states (first_step[head] <= first_step[n] + tau_e). So are the states (k, n, l) with
+    `live[k, n, l]` False (`live_states`: none of the block's cars can be there, and what one can be in
+    leads only to live states).
     Each option's minimum is written to the other row of `best` (read one row, write the other), never
     back to the row it read: LLVM turns `best[g] = min(best[g], x)` into a compare and a masked store
     (vmaskmovps), which AMD EPYC (Zen 3, AVX2) executes slowly; two rows compile to vminps and plain
@@ -46,6 +48,8 @@ def backward_layers(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, chc: 
                 continue
             s = ch_row[n]
             for l in range(L1):
+                if not live[k, n, l]:
+                    continue
                 li = P + l
                 if l < lmin:
                     for g in range(G):
@@ -80,6 +84,42 @@ def backward_layers(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, chc: 
                     if n == dest[g] and l >= arr[g]:
                         x = 0.0
                     V[k, n, li, g] = x
+
+
+@njit(cache=True, nogil=True)
+def live_states(start_step: np.ndarray, start_node: np.ndarray, start_level: np.ndarray, ch_row: np.ndarray,
+                gain: np.ndarray, Dmax: int, out_pad: np.ndarray, tau: np.ndarray, head: np.ndarray,
+                cons: np.ndarray, H: int, N: int, L1: int) -> np.ndarray:  # pragma: no cover - compiled
+    """The states (k < H, n, l) that some car starting at (start_step, start_node, start_level) can be
+    in: its start and, from a live state, every state `backward_layers` reads there (waiting, charging
+    d <= min(Dmax, gain) levels at a station, driving an out-edge), so that a pass over the live states
+    alone reads no other (only the horizon's layer, and the level padding). A car's walk, from its start
+    along such moves, stays in them."""
+    live = np.zeros((H, N, L1), np.bool_)
+    for c in range(start_step.size):
+        if start_step[c] < H:
+            live[start_step[c], start_node[c], start_level[c]] = True
+    for k in range(H):
+        for n in range(N):
+            s = ch_row[n]
+            for l in range(L1):
+                if not live[k, n, l]:
+                    continue
+                if k + 1 < H:
+                    live[k + 1, n, l] = True
+                    if s >= 0:
+                        for d in range(1, min(Dmax, gain[n, l]) + 1):
+                            if l + d < L1:
+                                live[k + 1, n, l + d] = True
+                for j in range(out_pad.shape[1]):
+                    e = out_pad[n, j]
+                    if e < 0:
+                        break
+                    t = k + tau[e]
+                    lj = l - cons[e]
+                    if t < H and lj >= 0:
+                        live[t, head[e], lj] = True
+    return live
 
 
 #: decision kinds (as `lagrange.core`'s K_*; core imports this module, so they are repeated here)
@@ -319,7 +359,8 @@ def warm_up() -> None:
         V[1, 0, 1, 0] = 0.0
         backward_layers(V, V, np.zeros(1, f), np.zeros((0, 1, 1), f), np.full(1, -1, i64), np.zeros((1, 1), i64),
                         np.full((1, 1), -1, i64), np.ones(0, i64), np.zeros(0, i64), np.zeros(0, i64),
-                        np.zeros((0, 1), f), np.zeros(1, i64), np.zeros(1, i64), np.zeros(1, i64), 0, 1, 1, 1)
+                        np.zeros((0, 1), f), np.zeros(1, i64), np.zeros(1, i64), np.zeros(1, i64),
+                        np.ones((1, 1, 1), np.bool_), 0, 1, 1, 1)
         one, none = np.zeros(1, i64), np.zeros(0, i64)
         forward_walk(V, 1, one, one.copy(), one.copy(), one.copy(), np.zeros(1, np.bool_), one, one, one, one.copy(),
                      np.zeros(1), True, 0.1, np.full((1, 1), -1, i64), none, none, none, np.zeros((0, 1)),
@@ -329,3 +370,5 @@ def warm_up() -> None:
         waited_walk(V[None], 1, one, one, one, np.ones(1, i64), one, one, one, one, np.zeros(1, np.bool_), 0.1,
                     np.full((1, 1), -1, i64), none, 0, none, none, np.zeros((0, 1)), np.full(1, -1, i64),
                     np.zeros((1, 3), i64), np.zeros((0, 1, 1)), np.zeros((0, 1)), 1, np.zeros(0), np.empty((3, 6), i64))
+    live_states(one, one, one, np.full(1, -1, i64), np.zeros((1, 1), i64), 0, np.full((1, 1), -1, i64), none, none,
+                none, 1, 1, 1)
