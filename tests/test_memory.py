@@ -66,3 +66,25 @@ def test_fresh_memory_has_the_shape_asked_and_the_fill() -> None:
     a = fresh_memory((2, 3, 4), np.float32, fill=np.inf)
     assert a.shape == (2, 3, 4) and a.dtype == np.float32 and np.isinf(a).all()
     assert isinstance(_owner(a), mmap.mmap)
+
+
+def _resident_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * mmap.PAGESIZE
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="MADV_POPULATE_WRITE and /proc are Linux's")
+def test_populated_memory_is_resident_before_its_first_touch_and_zero() -> None:
+    size = 64 * 2**20
+    try:  # a kernel before 5.14 has no MADV_POPULATE_WRITE: fresh_memory then leaves the pages to the touch
+        probe = mmap.mmap(-1, mmap.PAGESIZE, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+        probe.madvise(getattr(mmap, "MADV_POPULATE_WRITE", 23))
+    except OSError:
+        pytest.skip("this kernel has no MADV_POPULATE_WRITE")
+    before = _resident_bytes()
+    untouched = fresh_memory(size // 4, np.float32)
+    assert _resident_bytes() - before < size // 4  # made at the first touch only
+    before = _resident_bytes()
+    made = fresh_memory(size // 4, np.float32, populate=True)
+    assert _resident_bytes() - before >= 0.9 * size
+    assert not made.any() and made.size == untouched.size

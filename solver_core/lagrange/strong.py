@@ -79,7 +79,7 @@ def slice_stacks(eng: Engine, cap: int) -> Iterator[list[np.ndarray]]:
         if not _holds(flat, eng, cap):
             if mine:
                 _spare[0] = flat = None  # freed before the new one is allocated
-            flat = fresh_memory(sum(sizes), eng.dtype, wipe_on_fork=True)  # no search child reads it
+            flat = fresh_memory(sum(sizes), eng.dtype, wipe_on_fork=True, populate=True)  # no child reads it
             if mine:
                 _spare[0] = flat
         stacks, at = [], 0
