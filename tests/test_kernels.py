@@ -213,3 +213,24 @@ def test_padded_groups_change_no_value_and_no_plan(monkeypatch) -> None:  # type
     assert wa is not None and wb is not None and np.array_equal(wa[0], wb[0])
     for got, want in zip(best_responses(padded, wa[1]), best_responses(plain, wb[1]), strict=True):
         assert np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("make", [lambda d: irish(60, seed=4, vehicles=VEHICLE_MIX), _mid_run],
+                         ids=["irish-mix", "sioux-mid-run"])
+def test_live_states_by_bits_and_by_level_agree(data_dir, make) -> None:  # type: ignore[no-untyped-def]
+    """The bitwise live states (one word per node and step) are those of the state-by-state walk; every
+    car's start is live, and no live state comes before its node's first step."""
+    from solver_core.lagrange.kernels import live_states_by_bits, live_states_by_level
+
+    eng = _engine(make(data_dir), np.float32, seed=1)
+    after_first = np.arange(eng.H)[:, None] >= eng.first_step[None, :]
+    for b, blk in enumerate(eng.blocks):
+        cs = eng._cars_of_block[b]
+        args = (eng.start_step[cs], eng.start_node[cs], eng.start_level[cs], eng.ch_row, blk.gain, blk.Dmax,
+                eng.out_pad, eng.tau, eng.head, blk.cons, eng.H, eng.N, blk.L1)
+        bits, levels = live_states_by_bits(*args), live_states_by_level(*args)
+        np.testing.assert_array_equal(bits, levels)
+        assert np.array_equal(blk.live, bits) and 0 < bits.sum() < bits.size
+        inside = eng.start_step[cs] < eng.H
+        assert bits[eng.start_step[cs][inside], eng.start_node[cs][inside], eng.start_level[cs][inside]].all()
+        assert not (bits & ~after_first[:, :, None]).any()

@@ -36,23 +36,34 @@ def _child_reads(a: np.ndarray) -> float:
     return float(got)
 
 
+#: float32 elements of the smallest array mapped on its own (`memory.OWN_MAP_BYTES`)
+BIG = memory.OWN_MAP_BYTES // 4
+
+
 def test_fresh_memory_holds_what_is_written_and_is_shared_with_a_child_unless_wiped() -> None:
-    a = fresh_memory(1000, np.float32)
-    assert a.shape == (1000,) and a.dtype == np.float32 and a.flags.writeable
+    a = fresh_memory(BIG, np.float32)
+    assert a.shape == (BIG,) and a.dtype == np.float32 and a.flags.writeable
     assert isinstance(_owner(a), mmap.mmap)  # its own mapping
     a.fill(2.0)
-    v = a.reshape(10, 100)  # views keep the mapping alive
+    v = a.reshape(-1, 1024)  # views keep the mapping alive
     del a
-    assert float(v.sum()) == 2000.0
+    assert float(v.sum()) == 2.0 * BIG
     if not hasattr(os, "fork"):
         pytest.skip("no fork on this platform")
-    assert _child_reads(v) == 2000.0  # an ordinary mapping: the child shares the pages
-    w = fresh_memory(1000, np.float64, wipe_on_fork=True)
+    assert _child_reads(v) == 2.0 * BIG  # an ordinary mapping: the child shares the pages
+    w = fresh_memory(1000, np.float64, wipe_on_fork=True)  # mapped on its own however small
+    assert isinstance(_owner(w), mmap.mmap)
     w.fill(3.0)
     assert float(w.sum()) == 3000.0
     if sys.platform.startswith("linux"):
         assert _child_reads(w) == 0.0  # MADV_WIPEONFORK (Linux 4.14+): the child sees zeros
     assert float(w.sum()) == 3000.0  # and this process keeps its values
+
+
+def test_small_fresh_memory_is_numpys_own() -> None:
+    """Below OWN_MAP_BYTES numpy's allocator, which hands back memory already touched."""
+    a = fresh_memory(BIG - 1, np.float32, fill=1.0)
+    assert isinstance(_owner(a), np.ndarray) and a.size == BIG - 1 and (a == 1.0).all()
 
 
 def test_fresh_memory_without_small_pages_is_numpys(monkeypatch) -> None:  # type: ignore[no-untyped-def]
@@ -63,8 +74,8 @@ def test_fresh_memory_without_small_pages_is_numpys(monkeypatch) -> None:  # typ
 
 
 def test_fresh_memory_has_the_shape_asked_and_the_fill() -> None:
-    a = fresh_memory((2, 3, 4), np.float32, fill=np.inf)
-    assert a.shape == (2, 3, 4) and a.dtype == np.float32 and np.isinf(a).all()
+    a = fresh_memory((2, 3, BIG), np.float32, fill=np.inf)
+    assert a.shape == (2, 3, BIG) and a.dtype == np.float32 and np.isinf(a).all()
     assert isinstance(_owner(a), mmap.mmap)
 
 
@@ -88,3 +99,28 @@ def test_populated_memory_is_resident_before_its_first_touch_and_zero() -> None:
     made = fresh_memory(size // 4, np.float32, populate=True)
     assert _resident_bytes() - before >= 0.9 * size
     assert not made.any() and made.size == untouched.size
+
+
+def test_a_filled_arrays_mapping_is_reused_once_it_is_dropped_and_never_while_in_use() -> None:
+    import gc
+
+    memory._recycled.clear()
+    a = fresh_memory((4, BIG // 4), np.float32, fill=1.0)
+    first = _owner(a)
+    assert isinstance(first, mmap.mmap)
+    b = fresh_memory((4, BIG // 4), np.float32, fill=2.0)  # `a` still holds its mapping
+    assert _owner(b) is not first and (a == 1.0).all()
+    view = a[1:]
+    del a
+    gc.collect()
+    assert not memory._recycled.get(len(first))  # a view still uses it
+    del view
+    gc.collect()
+    c = fresh_memory((2, BIG // 2), np.float32, fill=3.0)
+    assert _owner(c) is first and c.shape == (2, BIG // 2) and (c == 3.0).all()  # the fill overwrote it
+    assert (b == 2.0).all()
+    untouched = fresh_memory(BIG, np.float32)  # not filled: never a kept mapping (its zeros are fresh)
+    assert _owner(untouched) is not first and not untouched.any()
+    del b, c
+    gc.collect()
+    assert sum(len(m) for ms in memory._recycled.values() for m in ms) <= memory.RECYCLE_BYTES

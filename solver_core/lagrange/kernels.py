@@ -86,15 +86,71 @@ def backward_layers(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, chc: 
                     V[k, n, li, g] = x
 
 
-@njit(cache=True, nogil=True)
 def live_states(start_step: np.ndarray, start_node: np.ndarray, start_level: np.ndarray, ch_row: np.ndarray,
                 gain: np.ndarray, Dmax: int, out_pad: np.ndarray, tau: np.ndarray, head: np.ndarray,
-                cons: np.ndarray, H: int, N: int, L1: int) -> np.ndarray:  # pragma: no cover - compiled
+                cons: np.ndarray, H: int, N: int, L1: int) -> np.ndarray:
     """The states (k < H, n, l) that some car starting at (start_step, start_node, start_level) can be
     in: its start and, from a live state, every state `backward_layers` reads there (waiting, charging
     d <= min(Dmax, gain) levels at a station, driving an out-edge), so that a pass over the live states
     alone reads no other (only the horizon's layer, and the level padding). A car's walk, from its start
-    along such moves, stays in them."""
+    along such moves, stays in them. Up to 64 levels a node's live levels are one 64-bit word
+    (`live_states_by_bits`: 0.05 ms against 0.8 ms for an engine of the local search at 1000 Irish
+    cars, built for nearly every batch it re-plans)."""
+    args = (start_step, start_node, start_level, ch_row, gain, Dmax, out_pad, tau, head, cons, H, N, L1)
+    return live_states_by_bits(*args) if L1 <= 64 else live_states_by_level(*args)
+
+
+@njit(cache=True, nogil=True)
+def live_states_by_bits(start_step: np.ndarray, start_node: np.ndarray, start_level: np.ndarray, ch_row: np.ndarray,
+                        gain: np.ndarray, Dmax: int, out_pad: np.ndarray, tau: np.ndarray, head: np.ndarray,
+                        cons: np.ndarray, H: int, N: int, L1: int) -> np.ndarray:  # pragma: no cover - compiled
+    """`live_states` for L1 <= 64 levels, the live levels of each (k, n) as the bits of one word:
+    waiting keeps them, driving shifts them down by the edge's consumption, charging d levels shifts
+    those where the station gains d up by d."""
+    one = np.uint64(1)
+    ups = np.zeros((N, Dmax + 1), np.uint64)  # levels l with gain[n, l] >= d and l + d < L1
+    for n in range(N):
+        if ch_row[n] >= 0:
+            for d in range(1, Dmax + 1):
+                for l in range(L1 - d):
+                    if gain[n, l] >= d:
+                        ups[n, d] |= one << np.uint64(l)
+    bits = np.zeros((H, N), np.uint64)
+    for c in range(start_step.size):
+        if start_step[c] < H:
+            bits[start_step[c], start_node[c]] |= one << np.uint64(start_level[c])
+    for k in range(H):
+        for n in range(N):
+            m = bits[k, n]
+            if m == 0:
+                continue
+            if k + 1 < H:
+                bits[k + 1, n] |= m
+                if ch_row[n] >= 0:
+                    for d in range(1, Dmax + 1):
+                        bits[k + 1, n] |= (m & ups[n, d]) << np.uint64(d)
+            for j in range(out_pad.shape[1]):
+                e = out_pad[n, j]
+                if e < 0:
+                    break
+                t = k + tau[e]
+                if t < H and cons[e] < L1:
+                    bits[t, head[e]] |= m >> np.uint64(cons[e])
+    live = np.zeros((H, N, L1), np.bool_)
+    for k in range(H):
+        for n in range(N):
+            m = bits[k, n]
+            if m != 0:
+                for l in range(L1):
+                    live[k, n, l] = ((m >> np.uint64(l)) & one) != 0
+    return live
+
+
+@njit(cache=True, nogil=True)
+def live_states_by_level(start_step: np.ndarray, start_node: np.ndarray, start_level: np.ndarray, ch_row: np.ndarray,
+                gain: np.ndarray, Dmax: int, out_pad: np.ndarray, tau: np.ndarray, head: np.ndarray,
+                cons: np.ndarray, H: int, N: int, L1: int) -> np.ndarray:  # pragma: no cover - compiled
+    """`live_states` state by state (any number of levels; the bitwise version's cross-check)."""
     live = np.zeros((H, N, L1), np.bool_)
     for c in range(start_step.size):
         if start_step[c] < H:
@@ -370,5 +426,6 @@ def warm_up() -> None:
         waited_walk(V[None], 1, one, one, one, np.ones(1, i64), one, one, one, one, np.zeros(1, np.bool_), 0.1,
                     np.full((1, 1), -1, i64), none, 0, none, none, np.zeros((0, 1)), np.full(1, -1, i64),
                     np.zeros((1, 3), i64), np.zeros((0, 1, 1)), np.zeros((0, 1)), 1, np.zeros(0), np.empty((3, 6), i64))
-    live_states(one, one, one, np.full(1, -1, i64), np.zeros((1, 1), i64), 0, np.full((1, 1), -1, i64), none, none,
-                none, 1, 1, 1)
+    for live in (live_states_by_bits, live_states_by_level):
+        live(one, one, one, np.full(1, -1, i64), np.zeros((1, 1), i64), 0, np.full((1, 1), -1, i64), none, none, none,
+             1, 1, 1)

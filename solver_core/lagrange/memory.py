@@ -10,12 +10,25 @@ from __future__ import annotations
 
 import mmap
 import sys
+import weakref
 from contextlib import suppress
 
 import numpy as np
 
 #: Whether `fresh_memory` maps small pages (else numpy's own allocation).
 SMALL_PAGES = True
+#: Smaller arrays are numpy's own (below the 4 MiB from which numpy asks for huge pages): the local
+#: search's engines, about 1 MB each and mostly used once, had spent 1.7 ms each on the first touch of
+#: a mapping of their own (0.72 s of a 4 s search at 1000 Irish cars), where numpy's allocator hands
+#: back memory already touched. Memory wiped on fork is mapped whatever its size.
+OWN_MAP_BYTES = 4 * 2**20
+#: Filled arrays' mappings of at most RECYCLE_MAX_BYTES are kept once no array uses them (up to
+#: RECYCLE_BYTES in all) and handed to the next fill of that size: the local search builds an engine for
+#: nearly every batch it re-plans, and each new mapping's pages had cost 3 ms (0.55 s of a 4 s search at
+#: 1000 Irish cars).
+RECYCLE_MAX_BYTES = 32 * 2**20
+RECYCLE_BYTES = 64 * 2**20
+_recycled: dict[int, list[mmap.mmap]] = {}
 #: Linux's MADV_WIPEONFORK (since 4.14), which Python's mmap module names only from 3.12.
 _WIPEONFORK = 18 if sys.platform.startswith("linux") else None
 #: Linux's MADV_POPULATE_WRITE (since 5.14): the pages made at once, in one call, instead of one fault
@@ -26,22 +39,49 @@ _POPULATE_WRITE = 23 if sys.platform.startswith("linux") else None
 
 def fresh_memory(shape: int | tuple[int, ...], dtype: np.dtype | type, *, fill: float | None = None,
                  wipe_on_fork: bool = False, populate: bool = False) -> np.ndarray:
-    """An array of `shape` and `dtype` in small pages (SMALL_PAGES), untouched, or filled with `fill`
+    """An array of `shape` and `dtype` in small pages (SMALL_PAGES; from OWN_MAP_BYTES on, or wiped),
+    untouched, or filled with `fill`
     (its pages then made at once, as with `populate`: for memory about to be written whole).
     With `wipe_on_fork` a forked child sees zeros there instead of sharing the pages: for memory no
     child reads, whose next fill in this process would otherwise copy every page the child shares
     (0.24 s against 0.06 s for 0.4 GB)."""
-    out = _untouched(int(np.prod(shape)), dtype, wipe_on_fork, populate or fill is not None).reshape(shape)
-    if fill is not None:
-        out.fill(fill)
+    size = int(np.prod(shape))
+    if fill is None or wipe_on_fork:
+        return _untouched(size, dtype, wipe_on_fork, populate).reshape(shape)
+    out = _recycled_array(size, dtype)
+    if out is None:
+        out = _untouched(size, dtype, False, True)
+        mem = out.base.obj if isinstance(out.base, memoryview) else out.base  # frombuffer's: a view of it
+        if isinstance(mem, mmap.mmap) and out.nbytes <= RECYCLE_MAX_BYTES:
+            weakref.finalize(out, _give_back, mem)
+    out.fill(fill)
+    return out.reshape(shape)
+
+
+def _recycled_array(size: int, dtype: np.dtype | type) -> np.ndarray | None:
+    """`size` elements in a kept mapping of that many bytes (its old values in it), or None."""
+    kept = _recycled.get(size * np.dtype(dtype).itemsize)
+    if not kept:
+        return None
+    mem = kept.pop()
+    out = np.frombuffer(mem, dtype=dtype, count=size)
+    weakref.finalize(out, _give_back, mem)
     return out
+
+
+def _give_back(mem: mmap.mmap) -> None:
+    """Keep the mapping of an array no longer used, while the kept ones stay within RECYCLE_BYTES."""
+    if sum(len(m) for ms in _recycled.values() for m in ms) + len(mem) <= RECYCLE_BYTES:
+        _recycled.setdefault(len(mem), []).append(mem)
 
 
 def _untouched(size: int, dtype: np.dtype | type, wipe_on_fork: bool, populate: bool) -> np.ndarray:
     """`size` elements, mapped as `fresh_memory` says (with `populate` its pages made, zero)."""
-    if not SMALL_PAGES or size == 0 or not hasattr(mmap, "MAP_ANONYMOUS"):  # (Windows: numpy's own)
+    nbytes = size * np.dtype(dtype).itemsize
+    own = not SMALL_PAGES or nbytes == 0 or (nbytes < OWN_MAP_BYTES and not wipe_on_fork)
+    if own or not hasattr(mmap, "MAP_ANONYMOUS"):  # (Windows: numpy's own)
         return np.empty(size, dtype=dtype)
-    mem = mmap.mmap(-1, size * np.dtype(dtype).itemsize, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+    mem = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
     advice = [getattr(mmap, "MADV_NOHUGEPAGE", None)]
     if wipe_on_fork:
         advice.append(getattr(mmap, "MADV_WIPEONFORK", _WIPEONFORK))
