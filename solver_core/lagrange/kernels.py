@@ -34,10 +34,11 @@ def backward_layers(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, chc: 
     back to the row it read: LLVM turns `best[g] = min(best[g], x)` into a compare and a masked store
     (vmaskmovps), which AMD EPYC (Zen 3, AVX2) executes slowly; two rows compile to vminps and plain
     stores. Compiled assuming no NaN (`fastmath={"nnan"}`: np.minimum needs no NaN test). No NaN
-    arises: the values are finite or +INF and every cost added to them finite or +INF. One pass at
-    1000 Irish cars (64 groups) on Zen 3: 13.2 ms, against 18.3 ms for one row without nnan and 39 ms
-    for one row with it (Sioux Falls 32 groups 2.5 / 3.1 / 6.7 ms, Chicago-Sketch 32 groups 91 / 105 /
-    181 ms); the same values bit for bit."""
+    arises: the values are finite or +INF and every cost added to them finite or +INF. One pass over
+    all states at 1000 Irish cars (64 groups) on Zen 3: 12.9-13.4 ms, against 16.9-18.3 ms for one row
+    without nnan and 39 ms for one row with it (Sioux Falls: 2.5 ms at 32 groups, against 3.1-3.6 and
+    6.7 ms at 24; Chicago-Sketch: 91 ms at 32, against 97.5-105 and 181 ms at 24); the same values bit
+    for bit."""
     N = V.shape[1]
     G = V.shape[3]
     Dmax = chc.shape[2] - 1
@@ -94,8 +95,8 @@ def live_states(start_step: np.ndarray, start_node: np.ndarray, start_level: np.
     d <= min(Dmax, gain) levels at a station, driving an out-edge), so that a pass over the live states
     alone reads no other (only the horizon's layer, and the level padding). A car's walk, from its start
     along such moves, stays in them. Up to 64 levels a node's live levels are one 64-bit word
-    (`live_states_by_bits`: 0.05 ms against 0.8 ms for an engine of the local search at 1000 Irish
-    cars, built for nearly every batch it re-plans)."""
+    (`live_states_by_bits`: 0.04-0.14 ms against 0.3-1.4 ms state by state for an engine at Irish and
+    Sioux Falls; the local search builds one for nearly every batch it re-plans)."""
     args = (start_step, start_node, start_level, ch_row, gain, Dmax, out_pad, tau, head, cons, H, N, L1)
     return live_states_by_bits(*args) if L1 <= 64 else live_states_by_level(*args)
 
@@ -147,9 +148,10 @@ def live_states_by_bits(start_step: np.ndarray, start_node: np.ndarray, start_le
 
 
 @njit(cache=True, nogil=True)
-def live_states_by_level(start_step: np.ndarray, start_node: np.ndarray, start_level: np.ndarray, ch_row: np.ndarray,
-                gain: np.ndarray, Dmax: int, out_pad: np.ndarray, tau: np.ndarray, head: np.ndarray,
-                cons: np.ndarray, H: int, N: int, L1: int) -> np.ndarray:  # pragma: no cover - compiled
+def live_states_by_level(start_step: np.ndarray, start_node: np.ndarray, start_level: np.ndarray,
+                         ch_row: np.ndarray, gain: np.ndarray, Dmax: int, out_pad: np.ndarray, tau: np.ndarray,
+                         head: np.ndarray, cons: np.ndarray, H: int, N: int,
+                         L1: int) -> np.ndarray:  # pragma: no cover - compiled
     """`live_states` state by state (any number of levels; the bitwise version's cross-check)."""
     live = np.zeros((H, N, L1), np.bool_)
     for c in range(start_step.size):
