@@ -119,8 +119,14 @@ def test_a_filled_arrays_mapping_is_reused_once_it_is_dropped_and_never_while_in
     c = fresh_memory((2, BIG // 2), np.float32, fill=3.0)
     assert _owner(c) is first and c.shape == (2, BIG // 2) and (c == 3.0).all()  # the fill overwrote it
     assert (b == 2.0).all()
+    del c
+    gc.collect()
+    assert any(m is first for m in memory._recycled[len(first)])  # kept again, 3.0 in it
     untouched = fresh_memory(BIG, np.float32)  # not filled: never a kept mapping (its zeros are fresh)
+    wiped = fresh_memory(BIG, np.float32, wipe_on_fork=True, fill=5.0)  # nor one wiped on fork
     assert _owner(untouched) is not first and not untouched.any()
-    del b, c
+    assert _owner(wiped) is not first and (wiped == 5.0).all()
+    assert any(m is first for m in memory._recycled[len(first)])
+    del b
     gc.collect()
     assert sum(len(m) for ms in memory._recycled.values() for m in ms) <= memory.RECYCLE_BYTES

@@ -33,10 +33,11 @@ from solver_core.vehicle import Vehicle
 
 INF = np.inf
 #: Blocks of at least PAD_FROM groups are padded to a multiple of GROUP_LANES (groups innermost in
-#: the value tensors: the compiled pass's vector loops, 8 floats wide and unrolled twice, then have no
-#: scalar remainder). A pass on AMD EPYC (Zen 3, 2026-12-18): Sioux Falls at 1000 cars 2.5 ms with 32
-#: groups against 3.4 ms with its 24, Chicago-Sketch 91 against 107 ms (the same 24 -> 32);
-#: 1000 Irish cars have 59 -> 64 groups either way (12.0 against 15.7 ms on an AVX-512 Xeon).
+#: the value tensors: the compiled pass's vector loops then have no scalar remainder; 16 is what timed
+#: fastest, not read off the assembly). A pass on AMD EPYC (Zen 3, 2026-12-18): Sioux Falls at 1000
+#: cars 2.5 ms with 32 groups against 3.4 ms with its 24, Chicago-Sketch 91 against 107 ms (the same
+#: 24 -> 32); 1000 Irish cars have 59 -> 64 groups either way (12.0 against 15.7 ms on an AVX-512
+#: Xeon). Blocks of 8-15 groups, padded to 16, were not timed.
 PAD_FROM = 8
 GROUP_LANES = 16
 #: relative rounding of a value read from float32 value tensors (at most 2H roundings of 6e-8 each

@@ -1,9 +1,12 @@
 """Compiled inner loops of the engine (numba): the backward pass over the time layers, the forward
-walk of a one-vehicle-type engine, and the walk along the waited-steps DP's slices.
+walk of a one-vehicle-type engine, the walk along the waited-steps DP's slices, and the states a
+block's cars can be in (`live_states`).
 
-`backward_layers` computes exactly what `Engine._backward_block_numpy` computes (the same float
-operations in the same precision, so the tensors agree bit for bit; `tests/test_kernels.py`), without
-the gathered temporaries of the numpy version: about 3.5x faster on the Irish network at 1000 cars.
+`backward_layers` computes exactly what `Engine._backward_block_numpy` computes on the live states (the
+same float operations in the same precision, so the tensors agree bit for bit there and the cars'
+values and walks everywhere; `tests/test_kernels.py`), without the gathered temporaries of the numpy
+version, which computes every state: about 3.5x faster on the Irish network at 1000 cars (before the
+live states).
 `forward_walk` is `Engine._simulate_numpy` for one block, car by car instead of vectorised over cars
 (the same decisions in the same order, the same costs bit for bit); the local search's small engines
 spent most of their time in that one's per-step numpy overhead.

@@ -32,38 +32,39 @@ _recycled: dict[int, list[mmap.mmap]] = {}
 #: Linux's MADV_WIPEONFORK (since 4.14), which Python's mmap module names only from 3.12.
 _WIPEONFORK = 18 if sys.platform.startswith("linux") else None
 #: Linux's MADV_POPULATE_WRITE (since 5.14): the pages made at once, in one call, instead of one fault
-#: each at the first touch (0.32-0.35 s against 0.43-0.44 s for the 0.7 GB of slices of a 5 s solve at
+#: each at the first touch (0.31-0.37 s against 0.43-0.44 s for the 0.7 GB of slices of a 5 s solve at
 #: 1000 Irish cars, AMD EPYC, 2026-12-18).
 _POPULATE_WRITE = 23 if sys.platform.startswith("linux") else None
 
 
 def fresh_memory(shape: int | tuple[int, ...], dtype: np.dtype | type, *, fill: float | None = None,
                  wipe_on_fork: bool = False, populate: bool = False) -> np.ndarray:
-    """An array of `shape` and `dtype` in small pages (SMALL_PAGES; from OWN_MAP_BYTES on, or wiped),
-    untouched, or filled with `fill`
-    (its pages then made at once, as with `populate`: for memory about to be written whole).
-    With `wipe_on_fork` a forked child sees zeros there instead of sharing the pages: for memory no
-    child reads, whose next fill in this process would otherwise copy every page the child shares
-    (0.24 s against 0.06 s for 0.4 GB)."""
+    """An array of `shape` and `dtype`, in small pages (SMALL_PAGES) from OWN_MAP_BYTES on or where
+    wiped, untouched, or filled with `fill`. Its pages are made at once (MADV_POPULATE_WRITE) with
+    `populate` or a fill: memory about to be written whole. A filled array may get the mapping of one
+    no longer used (RECYCLE_MAX_BYTES). With `wipe_on_fork` a forked child sees zeros there instead of
+    sharing the pages: for memory no child reads, whose next fill in this process would otherwise copy
+    every page the child shares (0.24 s against 0.06 s for 0.4 GB)."""
     size = int(np.prod(shape))
-    if fill is None or wipe_on_fork:
-        return _untouched(size, dtype, wipe_on_fork, populate).reshape(shape)
-    out = _recycled_array(size, dtype)
+    populate = populate or fill is not None
+    recyclable = fill is not None and not wipe_on_fork
+    out = _recycled_array(size, dtype) if recyclable else None
     if out is None:
-        out = _untouched(size, dtype, False, True)
+        out = _untouched(size, dtype, wipe_on_fork=wipe_on_fork, populate=populate)
         mem = out.base.obj if isinstance(out.base, memoryview) else out.base  # frombuffer's: a view of it
-        if isinstance(mem, mmap.mmap) and out.nbytes <= RECYCLE_MAX_BYTES:
+        if recyclable and isinstance(mem, mmap.mmap) and out.nbytes <= RECYCLE_MAX_BYTES:
             weakref.finalize(out, _give_back, mem)
-    out.fill(fill)
+    if fill is not None:
+        out.fill(fill)
     return out.reshape(shape)
 
 
 def _recycled_array(size: int, dtype: np.dtype | type) -> np.ndarray | None:
     """`size` elements in a kept mapping of that many bytes (its old values in it), or None."""
-    kept = _recycled.get(size * np.dtype(dtype).itemsize)
-    if not kept:
+    try:
+        mem = _recycled.get(size * np.dtype(dtype).itemsize, []).pop()
+    except IndexError:  # none kept of that size (or another thread took the last one)
         return None
-    mem = kept.pop()
     out = np.frombuffer(mem, dtype=dtype, count=size)
     weakref.finalize(out, _give_back, mem)
     return out
@@ -75,7 +76,7 @@ def _give_back(mem: mmap.mmap) -> None:
         _recycled.setdefault(len(mem), []).append(mem)
 
 
-def _untouched(size: int, dtype: np.dtype | type, wipe_on_fork: bool, populate: bool) -> np.ndarray:
+def _untouched(size: int, dtype: np.dtype | type, *, wipe_on_fork: bool, populate: bool) -> np.ndarray:
     """`size` elements, mapped as `fresh_memory` says (with `populate` its pages made, zero)."""
     nbytes = size * np.dtype(dtype).itemsize
     own = not SMALL_PAGES or nbytes == 0 or (nbytes < OWN_MAP_BYTES and not wipe_on_fork)

@@ -135,10 +135,11 @@ PRIMAL_EVERY = 4
 FINISH_S_FIXED = 0.2
 #: ... and this many times the finish's own per-car work timed on the start plan (`_finish_probe`):
 #: the machine's speed varies by the minute, and that work is what must fit. Solves of 1000 Irish cars
-#: in a forked child (as the benchmark runs them; AMD EPYC, 2026-12-18): probe 0.22-0.46 s, the finish
-#: 0.29-0.55 s from the deadline, not in step with it (0.22 s probed, 0.53 s taken). With 3 times the
-#: probe they ended at 4.03-4.09 s of 5; with 2 times at 4.20-4.89 s, and at 5.01-5.32 s in a slow spell
-#: (where 3 times ended them at 4.59-4.98 s): kept at 3.
+#: in a forked child (as the benchmark runs them; AMD EPYC, 2026-12-18): probe 0.20-0.46 s, the finish
+#: 0.30-0.61 s from the deadline, not in step with it (0.22 s probed, 0.53 s taken). With 3 times the
+#: probe they ended at 3.85-4.52 s of 5; with 2 times at 4.20-4.89 s, and at up to 5.32 s in a slow
+#: spell (where 3 times ended the session's start's solves at 4.58-4.98 s; in a later one two of 12
+#: solves, with 3 times, ended at 5.18 / 5.21 s): kept at 3.
 FINISH_PROBE_RATIO = 3.0
 #: Cars whose schedule the probe assembles (scaled to all cars): a sample, so the probe stays cheap.
 FINISH_PROBE_CARS = 100
