@@ -52,8 +52,8 @@ WALK_CAP = 8
 
 def search(eng: Engine, start: SimResult, seconds: float) -> SimResult:
     """The solver's local search from `start` for `seconds` (the plan it ends with, priced)."""
-    rows, *_ = _search(eng, start, time.perf_counter() + seconds, never, last=True)
-    return evaluate(eng, rows, np.arange(eng.n_cars))
+    out = _search(eng, start, time.perf_counter() + seconds, never, last=True)
+    return evaluate(eng, out.rows, np.arange(eng.n_cars))
 
 
 def walk_start(eng: Engine, selfish: SimResult, iterations: int) -> tuple[SimResult, float]:

@@ -150,8 +150,9 @@ def test_the_solvers_search_takes_the_generated_plans_as_they_come(monkeypatch) 
         taken.extend(out)
         return out
 
-    found, _, chosen, _, pooled = scalable._search(eng, start, time.perf_counter() + 60, lambda plan: False, last=True,
-                                           plans=plans, ready=lambda: bool(handed))
+    out = scalable._search(eng, start, time.perf_counter() + 60, lambda plan: False, last=True, plans=plans,
+                           ready=lambda: bool(handed))
+    found, chosen, pooled = out.rows, out.mip_choices, out.pooled
     assert chosen > 0 and len(taken) >= 2 and pooled > eng.n_cars
     plan = evaluate(eng, found, np.arange(eng.n_cars))
     assert plan.cost <= start.cost
@@ -160,9 +161,8 @@ def test_the_solvers_search_takes_the_generated_plans_as_they_come(monkeypatch) 
                               status=Status(TerminationCondition.FEASIBLE, "search"), objective=None,
                               bound=None, wall_seconds=0.0, notes=[])
     assert check_schedule(p, sched) == []
-    _, _, none_chosen, _, none_pooled = scalable._search(eng, start, time.perf_counter() + 60, lambda plan: False,
-                                                         last=True)
-    assert none_chosen == 0 and none_pooled == 0
+    alone = scalable._search(eng, start, time.perf_counter() + 60, lambda plan: False, last=True)
+    assert alone.mip_choices == 0 and alone.pooled == 0 and alone.relinked is None
 
 
 def test_the_search_adds_plans_only_while_its_time_lasts(monkeypatch) -> None:  # type: ignore[no-untyped-def]

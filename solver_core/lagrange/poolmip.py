@@ -123,11 +123,12 @@ class Choice:
 
 
 def choose_plans(eng: Engine, cur: SimResult, rows: np.ndarray, cars: np.ndarray, pool: PlanPool,
-                 time_limit: float = MIP_SECONDS) -> Choice | None:
+                 time_limit: float = MIP_SECONDS, deadline: float | None = None) -> Choice | None:
     """The cheapest choice of one plan per car of `cars` (sorted) among its current plan (in `rows`,
     whose cost and counts are `cur`) and its plans in `pool`, the other cars' plans fixed; None if
     HiGHS found no solution in `time_limit` (it starts from the current choice, so it always has one
-    unless the limit ends it first)."""
+    unless the limit ends it first), nor after `deadline` (perf_counter seconds) where given: the
+    model's making counts against that one."""
     if cars.size == 0:
         return None
     H = eng.H
@@ -194,6 +195,8 @@ def choose_plans(eng: Engine, cur: SimResult, rows: np.ndarray, cars: np.ndarray
     start.col_value = np.concatenate([x, (seg_j <= a_e[seg_cell]).astype(float), lo, a_s - lo]).tolist()
     start.value_valid = True
     h.setSolution(start)
+    if deadline is not None:
+        time_limit = min(time_limit, deadline - time.perf_counter())
     h.setOptionValue("time_limit", max(0.01, time_limit))
     h.setOptionValue("mip_rel_gap", 1e-6)
     h.run()

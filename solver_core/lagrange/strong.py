@@ -166,6 +166,7 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
                   *, cap: int, first_estimate: float = 0.0, max_iterations: int = 1000,
                   on_plans: Callable[[np.ndarray], object] | None = None,
                   on_bound: Callable[[float, tuple[np.ndarray, np.ndarray]], bool] | None = None,
+                  on_slices: Callable[[list[np.ndarray]], object] | None = None,
                   method: str = "bundle") -> StrongResult:
     """Steps of a proximal bundle method (`lagrange.bundle`; with `method="polyak"` Polyak subgradient
     steps) on (mu, lam) from `center`, the first towards `target()` (the best plan's cost, read at
@@ -175,7 +176,9 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
     Leaves the engine's (mu, lam) at the best bound's prices when one was found (its value tensors are
     not those of any price: run `backward` before reading them). `on_plans` is shown each iteration's
     best responses (decision rows of every car), e.g. to collect them as columns; `on_bound` each
-    better bound and its prices as they are found, and it stops the iterations by returning True.
+    better bound and its prices as they are found, and it stops the iterations by returning True;
+    `on_slices` each iteration's value tensors (`stacks[b][s]`, at the prices of the engine then),
+    e.g. for a plan within capacity along them (`waited.capacity_walk`).
     """
     if method not in ("bundle", "polyak"):
         raise ValueError(f"method must be 'bundle' or 'polyak', not {method!r}")
@@ -185,13 +188,15 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
         return best
     # the slices are allocated once, outside the iterations' timing
     with slice_stacks(eng, cap) as stacks:
-        return _iterate(eng, deadline, target, stacks, best, max_iterations, on_plans, on_bound, method)
+        return _iterate(eng, deadline, target, stacks, best, max_iterations, on_plans, on_bound, on_slices,
+                        method)
 
 
 def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: list[np.ndarray], best: StrongResult,
              max_iterations: int,
              on_plans: Callable[[np.ndarray], object] | None,
-             on_bound: Callable[[float, tuple[np.ndarray, np.ndarray]], bool] | None, method: str) -> StrongResult:
+             on_bound: Callable[[float, tuple[np.ndarray, np.ndarray]], bool] | None,
+             on_slices: Callable[[list[np.ndarray]], object] | None, method: str) -> StrongResult:
     """`strong_prices`' iterations, along the waited-steps slices `stacks`."""
     cap = stacks[0].shape[0] - 1
     theta, stall = FIRST_THETA, 0
@@ -220,6 +225,8 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
         v, u, rows = best_responses(eng, stacks, tail=tails)
         if on_plans is not None:
             on_plans(rows)
+        if on_slices is not None:
+            on_slices(stacks)
         g_mu = v - v_star if eng.w_cong > 0 else np.zeros_like(eng.mu)
         g_lam = (u - u_star).astype(float)
         n_mu, n_lam = float((g_mu**2).sum()), float((g_lam**2).sum())

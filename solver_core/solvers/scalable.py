@@ -43,8 +43,9 @@ from solver_core.lagrange.core import K_CHARGE, K_DRIVE, K_WAIT, Engine, SimResu
 from solver_core.lagrange.improve import evaluate, improve, plan_rows
 from solver_core.lagrange.kernels import warm_up
 from solver_core.lagrange.poolmip import MipSearch, PlanPool
+from solver_core.lagrange.relink import Relinked, choose_between
 from solver_core.lagrange.strong import spare_fits, strong_prices, touch_slices
-from solver_core.lagrange.waited import ruin_recreate
+from solver_core.lagrange.waited import capacity_walk, ruin_recreate
 from solver_core.plan import assemble_schedule
 from solver_core.problem import Problem
 from solver_core.schedule import Schedule, Status, TerminationCondition
@@ -152,6 +153,22 @@ CHILD_MARGIN = 0.02
 CHILD_GRACE = 0.03
 #: The search child posts its best plan to shared memory at most once per this share of the budget.
 POST_EVERY = 0.05
+#: Path relinking (`lagrange.relink`) on a warm start, with the search in a child process: this
+#: process walks the cars within capacity along its first stronger iteration's slices, at the
+#: previous tick's prices (`waited.capacity_walk`, 0.07-0.18 s at 917 Irish cars), and hands the walk
+#: over; the child, which started from the replayed plan, searches from the walk for RELINK_SEARCH of
+#: its time then left (not under RELINK_MIN_SECONDS), then chooses between that plan and its own car
+#: by car (a MIP) with the rest. Irish 1000 cars, 5 s, the next tick (two runs each): plans 41040 /
+#: 40929 against 41456 / 41310 without. Not on a cold start: there the search from the selfish plan
+#: has not converged when the walk is ready (after 1.9-2.5 s of the child's 4 s) and every second of
+#: it counts; relinking from a walk at 30 / 40 % of the child's window gave plans 100-350 dearer
+#: (seeds 1-3, twice), though, from the same plans searched alone on one core, the choice between the
+#: two saved 125-355.
+RELINK_SEARCH = 0.55
+RELINK_MIN_SECONDS = 0.5
+#: The choice's MIP ends this share of that time before the search's deadline (it overran by up to
+#: 0.15 s of 2.6 at 1000 Irish cars).
+RELINK_MARGIN = 0.1
 #: Room in the searching child's feed, in plans of the largest size a plan can have (each car
 #: deciding at every step, as int32); real plans are a fraction of that, and what does not fit is
 #: dropped (with a note).
@@ -425,14 +442,15 @@ def _warm_waited_bound(eng: Engine, best: _Best, dual: _Dual, deadline: float, t
 
 def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult, dual_end: float,
                       share: float, target_gap: float, max_iterations: int, notes: list[str],
-                      post: Callable[[np.ndarray], object] | None = None) -> None:
+                      post: Callable[[np.ndarray], object] | None = None,
+                      on_slices: Callable[[list[np.ndarray]], object] | None = None) -> None:
     """The price iterations until `dual_end` (`share` seconds of the budget are theirs), the last
     STRONG_SHARE of them given to price iterations on the relaxation with waiting priced per path
     where STRONG_MIN_ITERATIONS of those fit (up to MIP_MAX_CARS cars the last INTEGER_SHARE of that
     window chooses one of the plans they generated per car, a MIP), else to one waited-steps DP at the
     best prices where that fits (only its own time is taken from the price iterations), else to
     nothing. `post` is shown the plans of every stronger price iteration (the search's MIPs choose
-    among them)."""
+    among them), `on_slices` their value tensors (`strong_prices`)."""
     window = STRONG_SHARE * share
     scratch_fresh = _scratch_fresh(eng)  # no first touch where the spare holds the second tensor
     waited_cost = _waited_cost(eng, dual, scratch_fresh)
@@ -485,7 +503,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         final_cost = _waited_cost(eng, dual, 0, final_cap) if final_cap > cap else 0.0  # in the slices' memory
         st = strong_prices(eng, center, dual_end - integer_s - final_cost, best.target, cap=cap,
                            first_estimate=strong_cost, max_iterations=max(0, max_iterations - best.iterations),
-                           on_plans=collect, on_bound=on_bound, method=STRONG_METHOD)
+                           on_plans=collect, on_bound=on_bound, on_slices=on_slices, method=STRONG_METHOD)
         best.iterations += st.iterations  # `max_iterations` counts the price iterations of both kinds
         # (each better bound is already the best one where it beat it: `on_bound`)
         notes.append(f"price iterations with waiting priced per path (exact to {cap} waited steps): "
@@ -543,20 +561,38 @@ def _rows_bytes(eng: Engine) -> int:
     return eng.n_cars * (eng.H + 2) * 6 * 8 + 4096
 
 
+@dataclass
+class SearchOutcome:
+    """What the local search (`_search`) returns: the plan's decision rows, group re-plans, MIP
+    choices and ruin-and-recreate moves accepted, plans in its pool, and what relinking did (None:
+    no second plan came in time)."""
+
+    rows: np.ndarray
+    replans: int
+    mip_choices: int
+    lns_moves: int
+    pooled: int
+    relinked: Relinked | None = None
+
+
 def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimResult], bool], *,
             last: bool, plans: Callable[[], list[np.ndarray]] | None = None,
-            ready: Callable[[], bool] | None = None) -> tuple[np.ndarray, int, int, int, int]:
+            ready: Callable[[], bool] | None = None, second: Callable[[], list[np.ndarray]] | None = None,
+            second_ready: Callable[[], bool] | None = None) -> SearchOutcome:
     """The local search from `start` until `until`: SEARCH_SWEEPS sweeps of destination batches, and
     where `last`, sweeps of station batches and of destination batches while they gain, with rounds
     of MIPs over the plans the stronger price iterations generated (`poolmip`; `plans()` returns those
     that came since it was last called, `ready()` says whether some have) while those save more per
     second than the sweeps, then ruin and recreate with the time left, which gives way to a round of
-    MIPs whenever plans come. Returns (the plan's decision rows, group re-plans accepted, MIP choices
-    accepted, ruin-and-recreate moves accepted, plans in the pool)."""
+    MIPs whenever plans come. A second start (a plan within capacity from `second()`, once
+    `second_ready()`; the first one taken) is searched for RELINK_SEARCH of the time then left, and
+    the plan is then the best choice between the two searched plans car by car (`relink`)."""
     engines: dict[tuple[int, ...], Engine] = {}  # the groups' own engines, kept across the calls
     pool = PlanPool(eng)
     mips = MipSearch(eng, pool)
     n_mip = 0
+    relinked: Relinked | None = None
+    relink_done = second is None  # a second plan taken (or none can come)
 
     backlog: deque[np.ndarray] = deque()  # plans taken from `plans`, not yet in the pool
     per_plan = 0.0  # seconds the last plan took to add (12 ms at 1000 Irish cars, 25 ms at 2000)
@@ -584,16 +620,38 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
         n_mip += chosen
         return found, (plan.cost - found.cost) / max(time.perf_counter() - started, 1e-9)
 
+    def second_due() -> bool:
+        return not relink_done and second_ready is not None and second_ready()
+
+    def relink(plan: SimResult) -> SimResult:
+        """The search from the second plan, then the best choice between its plan and `plan`."""
+        nonlocal relinked, relink_done
+        assert second is not None
+        came = second()
+        relink_done = True
+        left = until - time.perf_counter()
+        if not came or left < RELINK_MIN_SECONDS or enough(plan):
+            return plan
+        other = evaluate(eng, came[0].astype(np.int64), np.arange(eng.n_cars))
+        branch = _search(eng, other, time.perf_counter() + RELINK_SEARCH * left, enough, last=True)
+        # HiGHS may overrun its time limit by a little, and the choice is priced after it
+        found, relinked = choose_between(eng, plan, plan_rows(plan), branch.rows, until - RELINK_MARGIN * left)
+        return found
+
     searched, n_acc = improve(eng, start, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=SEARCH_SWEEPS,
                               engines=engines)
     mip_rate = 0.0  # cost saved per second by the last MIP round
     tried_at = 0  # the pool's size at the last round (0: untried; a pool half as large again is tried anew)
     first_rate = None  # cost the first station and destination sweeps saved per second
     while last and not enough(searched) and time.perf_counter() < until:
+        if second_due():
+            searched = relink(searched)
+            continue
         fresh = fed()
         started, entered = time.perf_counter(), searched.cost
-        for by_station in (True, False):
-            searched, more = improve(eng, searched, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=1,
+        for by_station in (True, False):  # a second plan that comes ends the sweep
+            searched, more = improve(eng, searched, until, batch=SEARCH_BATCH,
+                                     enough=lambda plan: enough(plan) or second_due(), max_sweeps=1,
                                      by_station=by_station, engines=engines)
             n_acc += more
         sweeps_s = time.perf_counter() - started
@@ -608,19 +666,22 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
             break
     n_lns = 0
     if not last:
-        return plan_rows(searched), n_acc, n_mip, n_lns, pool.size
+        return SearchOutcome(plan_rows(searched), n_acc, n_mip, n_lns, pool.size, relinked)
     pending = ready if ready is not None else (lambda: False)
     moves = 0
     while not enough(searched) and time.perf_counter() < until:
-        # ruin and recreate until plans come, then a round of MIPs over them
+        # ruin and recreate until plans come (or the second plan), then a round of MIPs over them
         searched, gained = ruin_recreate(eng, searched, until, seed=eng.n_cars + moves,
-                                         enough=lambda plan: enough(plan) or pending())
+                                         enough=lambda plan: enough(plan) or pending() or second_due())
         n_lns += gained
         moves += 1
+        if second_due():
+            searched = relink(searched)
+            continue
         if not (pending() or backlog) or not fed():
             break
         searched, _ = mip_round(searched, until - time.perf_counter())
-    return plan_rows(searched), n_acc, n_mip, n_lns, pool.size
+    return SearchOutcome(plan_rows(searched), n_acc, n_mip, n_lns, pool.size, relinked)
 
 
 def _mip_trial_due(pool_size: int, tried_at: int, sweeps_rate: float, first_rate: float) -> bool:
@@ -717,9 +778,20 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         start, shared = best.sim, best.shared
         latest = LatestValue(_rows_bytes(eng))
         feed = Feed(FEED_PLANS * _rows_bytes(eng) // 2)  # the stronger iterations' plans, as int32
+        walks = Feed(_rows_bytes(eng) // 2 + 4096)  # one plan within capacity for relinking, as int32
+        relinks = warm_start is not None
         child = Forked(lambda: _search(eng, start, deadline - CHILD_MARGIN * remaining,
                                        _enough(target_gap, shared, latest, POST_EVERY * remaining), last=True,
-                                       plans=feed.take, ready=feed.ready))
+                                       plans=feed.take, ready=feed.ready, second=walks.take if relinks else None,
+                                       second_ready=walks.ready))
+        walked = not relinks
+
+        def walk(stacks: list[np.ndarray]) -> None:
+            """The cars walked within capacity along the first slices, handed to the child (warm starts)."""
+            nonlocal walked
+            if not walked:
+                walked = True
+                walks.post(capacity_walk(eng, stacks).astype(np.int32))
         dropped = 0  # plans the feed had no room for
 
         def post(rows: np.ndarray) -> None:
@@ -728,18 +800,22 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
 
         try:
             _bound_refinement(eng, best, dual, selfish, deadline, remaining, target_gap,
-                              max_iterations, notes, post=post)
+                              max_iterations, notes, post=post, on_slices=walk)
             _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)
         except BaseException:
             child.close()  # not left running (it is not daemonic) when the price iterations fail
             feed.close()
+            walks.close()
             raise
         if dropped:
             notes.append(f"{dropped} stronger iterations' plans did not fit the search's feed (FEED_PLANS)")
         try:
-            rows, accepted, mip_accepted, lns_accepted, pooled = child.result(
-                deadline - time.perf_counter() + CHILD_GRACE * remaining)
-            _offer(best, evaluate(eng, rows, np.arange(eng.n_cars)))
+            outcome = child.result(deadline - time.perf_counter() + CHILD_GRACE * remaining)
+            accepted, mip_accepted, lns_accepted, pooled = (outcome.replans, outcome.mip_choices,
+                                                            outcome.lns_moves, outcome.pooled)
+            if outcome.relinked is not None:
+                notes.append(outcome.relinked.describe())
+            _offer(best, evaluate(eng, outcome.rows, np.arange(eng.n_cars)))
         except (DeadlineExceeded, RuntimeError) as exc:
             accepted = mip_accepted = lns_accepted = pooled = 0
             posted = latest.value()
@@ -753,6 +829,7 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
                              f"its last posted plan ({found.cost:.2f}) is taken")
         finally:
             feed.close()  # the child has ended (answered or killed)
+            walks.close()
         best.shared = [np.inf, best.lower, best.upper]  # a lost child's costs are no plan here
     else:
         # one process: a first share of the search before the prices (a good plan makes a good
@@ -767,10 +844,9 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         def search(until: float, *, last: bool = False) -> tuple[int, int, int, int]:
             if _gap(best) <= target_gap or best.sim is None:
                 return 0, 0, 0, 0
-            rows, n_acc, n_mip, n_lns, n_pooled = _search(eng, best.sim, until, _enough(target_gap, best.shared),
-                                                          last=last, plans=taken)
-            _offer(best, evaluate(eng, rows, np.arange(eng.n_cars)))
-            return n_acc, n_mip, n_lns, n_pooled
+            out = _search(eng, best.sim, until, _enough(target_gap, best.shared), last=last, plans=taken)
+            _offer(best, evaluate(eng, out.rows, np.arange(eng.n_cars)))
+            return out.replans, out.mip_choices, out.lns_moves, out.pooled
 
         accepted, _, _, _ = search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
         dual_end = deadline - (1.0 - FIRST_SEARCH_SHARE) * search_share * remaining
