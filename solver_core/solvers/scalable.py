@@ -158,16 +158,24 @@ POST_EVERY = 0.05
 #: previous tick's prices (`waited.capacity_walk`, 0.07-0.18 s at 917 Irish cars), and hands the walk
 #: over; the child, which started from the replayed plan, searches from the walk for RELINK_SEARCH of
 #: its time then left (not under RELINK_MIN_SECONDS), then chooses between that plan and its own car
-#: by car (a MIP) with the rest. Irish 1000 cars, 5 s, the next tick (two runs each): plans 41040 /
-#: 40929 against 41456 / 41310 without. Not on a cold start: there the search from the selfish plan
+#: by car (a MIP) with the rest. Irish 1000 cars, 5 s, the next tick (`bench/scale.py`'s: one step
+#: on, 2 % more cars), 13 pairs over seeds 1-6 in four runs: plans 197 cheaper on average
+#: (10 of 13 cheaper, from -496 to +184; e.g. seeds 1-6 in one run: 40897 / 40170 / 40852 / 41418 /
+#: 41542 / 40987 against 41237 / 40082 / 40668 / 41670 / 41493 / 41162), but the time to reach the
+#: cold solve's gap no shorter (median 0.90 of the cold time against 0.86: the search from the replay
+#: waits while the second plan is searched). Relinking only after a first round of sweeps from the
+#: replay gained nothing (41064 on average against 41052 without, 40978 at once), it then has too
+#: little time left. Not on a cold start: there the search from the selfish plan
 #: has not converged when the walk is ready (after 1.9-2.5 s of the child's 4 s) and every second of
 #: it counts; relinking from a walk at 30 / 40 % of the child's window gave plans 100-350 dearer
 #: (seeds 1-3, twice), though, from the same plans searched alone on one core, the choice between the
-#: two saved 125-355.
+#: two saved 125-355; the choice with the walk itself, unsearched, at 65 / 75 % of the window was no
+#: better than none (within the runs' noise, and once the child overran its deadline).
 RELINK_SEARCH = 0.55
 RELINK_MIN_SECONDS = 0.5
-#: The choice's MIP ends this share of that time before the search's deadline (it overran by up to
-#: 0.15 s of 2.6 at 1000 Irish cars).
+#: The choice's MIP ends this share of that time (at least 0.1 s) before the search's deadline (set to
+#: end there, it overran by up to 0.15 s of 2.6 at 1000 Irish cars; with this margin it ended 0.01-0.05
+#: s past its own deadline, before the search's).
 RELINK_MARGIN = 0.1
 #: Room in the searching child's feed, in plans of the largest size a plan can have (each car
 #: deciding at every step, as int32); real plans are a fraction of that, and what does not fit is
@@ -635,7 +643,8 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
         other = evaluate(eng, came[0].astype(np.int64), np.arange(eng.n_cars))
         branch = _search(eng, other, time.perf_counter() + RELINK_SEARCH * left, enough, last=True)
         # HiGHS may overrun its time limit by a little, and the choice is priced after it
-        found, relinked = choose_between(eng, plan, plan_rows(plan), branch.rows, until - RELINK_MARGIN * left)
+        found, relinked = choose_between(eng, plan, plan_rows(plan), branch.rows,
+                                         until - max(0.1, RELINK_MARGIN * left))
         return found
 
     searched, n_acc = improve(eng, start, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=SEARCH_SWEEPS,
