@@ -164,6 +164,49 @@ def test_ruin_and_recreate_leaves_the_group_search_local_optimum() -> None:
     assert s.objective < local.cost - 1.0
 
 
+def test_search_steps_are_judged_by_the_last_steps_time_across_calls() -> None:
+    """A search call given a clock whose last step took longer than the time left starts no step (a
+    call's first step had started whatever the time left, and the search child overran its deadline);
+    with time enough, the steps run and the clock holds the last one's time."""
+    import time
+
+    import numpy as np
+
+    from solver_core.discretise import Discretisation
+    from solver_core.lagrange.core import Engine
+    from solver_core.lagrange.improve import StepClock, evaluate, improve, plan_rows
+    from solver_core.lagrange.waited import ruin_recreate
+    from solver_core.solvers.common import split_cars
+    from solver_core.solvers.selfish import selfish_plan
+
+    net = line_network((1, 1, 0, 0), length_km=50.0)
+    p = problem(net, [at_node(f"c{i}", "n0", "n3", 12.0 + (i % 3)) for i in range(4)], horizon=40)
+    disc = Discretisation(p)
+    setups, _ = split_cars(disc)
+    eng = Engine(disc, setups)
+    start = evaluate(eng, plan_rows(selfish_plan(disc, setups)[1]), np.arange(eng.n_cars))
+    slow = StepClock(last=60.0)  # the last step took a minute; 30 s are left
+    assert not slow.fits(time.perf_counter() + 30)
+    calls = {"enough": 0}
+
+    def counted(plan) -> bool:  # type: ignore[no-untyped-def]
+        calls["enough"] += 1
+        return False
+
+    same, accepted = improve(eng, start, time.perf_counter() + 30, batch=8, clock=slow, enough=counted)
+    assert accepted == 0 and same.cost == pytest.approx(start.cost) and slow.last == 60.0
+    same, moves = ruin_recreate(eng, start, time.perf_counter() + 30, seed=0, clock=slow, enough=counted)
+    assert moves == 0 and same.cost == pytest.approx(start.cost) and slow.last == 60.0
+    assert calls["enough"] == 0  # no step was even considered
+    clock = StepClock()
+    improve(eng, start, time.perf_counter() + 30, batch=8, clock=clock)
+    assert 0.0 < clock.last < 30.0
+    timed = StepClock()
+    out, moves = ruin_recreate(eng, start, time.perf_counter() + 2, seed=0, clock=timed)
+    assert 0.0 < timed.last < 2.0 and moves >= 1 and out.cost < start.cost
+    assert (out.U - eng.S_all[:, None]).max() <= 0
+
+
 def test_a_plan_that_runs_out_goes_on_by_the_lone_best_response() -> None:
     """A replayed plan with no moves left (or none at all) is continued by the car's lone best
     response, not by waiting: with empty plans every car drives and charges as its lone plan does
@@ -270,6 +313,9 @@ def test_an_overrunning_search_child_leaves_its_last_posted_plan(data_dir, monke
     posted = float(re.findall(r"last posted plan \(([\d.]+)\)", note)[0])
     assert s.objective is not None and s.objective <= posted + 1e-6 * posted
     assert posted < base - 1.0  # the search had improved on its start before it overran
+    # its counts went with it: not stated as zero
+    assert any("local search counts unknown (its process gave no final answer)" in n for n in s.notes)
+    assert not any("local search accepted" in n for n in s.notes)
     assert wall < 3.0 + 1.0  # the grace is a few per cent of the budget, not the child's 60 s
     assert mp.active_children() == []
 

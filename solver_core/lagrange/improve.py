@@ -61,6 +61,21 @@ def evaluate(eng: Engine, rows: np.ndarray, cars: np.ndarray) -> SimResult:
     return res
 
 
+@dataclass
+class StepClock:
+    """The seconds the last step of a search (a group re-plan, a ruin-and-recreate move) took, kept
+    across calls, so that a call's first step is judged by it as its later ones are: each call had
+    started its first step whatever the time left, and at Chicago-Sketch, where a group re-plan takes
+    0.3-1.4 s, the search child's second call of its deadline's last moments ran past the deadline
+    and the child was killed (its last posted plan taken, its counts lost)."""
+
+    last: float = 0.0
+
+    def fits(self, deadline: float) -> bool:
+        """Whether a step started now would end by `deadline`, judged by the last one's time."""
+        return time.perf_counter() + self.last < deadline
+
+
 def never(plan: SimResult) -> bool:
     """The stop rule that never stops a search early."""
     return False
@@ -171,28 +186,30 @@ def _replan(eng: Engine, sub: Engine, cars: np.ndarray, others: SimResult, wait_
 
 def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, batch: int = 1_000_000,
             enough: Callable[[SimResult], bool] = never, by_station: bool = False,
-            engines: dict[tuple[int, ...], Engine] | None = None) -> tuple[SimResult, int]:
+            engines: dict[tuple[int, ...], Engine] | None = None,
+            clock: StepClock | None = None) -> tuple[SimResult, int]:
     """Sweeps of group re-planning on `plan` until no group improves, `deadline` (no group is started
     that would end past it, judged by the last one's time), or `enough(plan)` (shown the current plan
     before each group) says stop; returns (plan, accepted re-plans). The groups are batches of one
     destination group, or with `by_station` the cars at one station in `plan`. `engines`: the
     groups' own engines by their cars, kept from earlier calls and for later ones (up to
-    SUB_ENGINE_BYTES of value tensors in all; building one costs about 1.5 ms at 1000 Irish cars)."""
+    SUB_ENGINE_BYTES of value tensors in all; building one costs about 1.5 ms at 1000 Irish cars);
+    `clock`: the last group's time, kept from earlier calls and for later ones."""
     rows = plan_rows(plan)
     cur = evaluate(eng, rows, np.arange(eng.n_cars))
     groups = _station_groups(eng, rows, batch) if by_station else _groups(eng, batch, cur.W)
     if engines is None:
         engines = {}
     accepted = 0
-    last = 0.0  # seconds the last group took
+    clock = StepClock() if clock is None else clock
     # value tensors of the groups' engines kept between sweeps and calls
     kept_bytes = sum(sub.tensor_bytes for sub in engines.values())
     for _ in range(max_sweeps):
         gained = False
         for grp in sorted(groups, key=lambda g: -float(cur.W[g.cars].sum())):
-            started = time.perf_counter()
-            if started + last > deadline or enough(cur):
+            if not clock.fits(deadline) or enough(cur):
                 return cur, accepted
+            started = time.perf_counter()
             sub = engines.get(grp.key)
             fresh = sub is None
             if sub is None:
@@ -212,7 +229,7 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
             if fresh and kept_bytes + held <= SUB_ENGINE_BYTES:  # kept while the kept stay small
                 kept_bytes += held
                 engines[grp.key] = sub
-            last = time.perf_counter() - started
+            clock.last = time.perf_counter() - started
         if not gained:
             break
     return cur, accepted

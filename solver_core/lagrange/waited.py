@@ -19,6 +19,7 @@ import numpy as np
 
 from solver_core.lagrange.core import K_ARRIVE, K_CHARGE, K_DRIVE, K_END, K_WAIT, Engine, SimResult
 from solver_core.lagrange.improve import (
+    StepClock,
     at_stations,
     combined,
     evaluate,
@@ -170,19 +171,22 @@ def _reinsert(eng: Engine, cur: SimResult, rows: np.ndarray, order: np.ndarray,
 
 
 def ruin_recreate(eng: Engine, plan: SimResult, deadline: float, *, seed: int = 0, max_cars: int = 4,
-                  enough: Callable[[SimResult], bool] = never) -> tuple[SimResult, int]:
+                  enough: Callable[[SimResult], bool] = never, clock: StepClock | None = None
+                  ) -> tuple[SimResult, int]:
     """Large-neighbourhood search: take 1 to `max_cars` cars that charge or wait at one station
     (drawn at random, seeded), put them back one by one in a random order by their waited DP, keep
     the result if the true aggregate cost falls and every station stays within capacity; until
     `deadline` (no move is started that would end past it, judged by the last one's time) or
-    `enough(plan)` (shown the current plan before each move) says stop. Returns (plan, accepted moves)."""
+    `enough(plan)` (shown the current plan before each move) says stop; `clock`: the last move's time,
+    kept across calls. Returns (plan, accepted moves)."""
     rng = np.random.default_rng(seed)
     rows = plan_rows(plan)
     cur = evaluate(eng, rows, np.arange(eng.n_cars))
     cap_ok = eng.S_all[:, None]
     accepted = 0
-    last = 0.0  # seconds the last move took
-    while (started := time.perf_counter()) + last < deadline and not enough(cur):
+    clock = StepClock() if clock is None else clock
+    while clock.fits(deadline) and not enough(cur):
+        started = time.perf_counter()
         at_station = at_stations(eng, rows)
         if not at_station.any():
             break
@@ -196,5 +200,5 @@ def ruin_recreate(eng: Engine, plan: SimResult, deadline: float, *, seed: int = 
             cand.decisions = [tuple(rows.T.copy())]
             cur = cand
             accepted += 1
-        last = time.perf_counter() - started
+        clock.last = time.perf_counter() - started
     return cur, accepted

@@ -40,7 +40,7 @@ from solver_core.discretise import Discretisation
 from solver_core.lagrange.assemble import car_paths
 from solver_core.lagrange.colgen import columns_of, master_of, waited_lower
 from solver_core.lagrange.core import K_CHARGE, K_DRIVE, K_WAIT, Engine, SimResult
-from solver_core.lagrange.improve import evaluate, improve, plan_rows
+from solver_core.lagrange.improve import StepClock, evaluate, improve, plan_rows
 from solver_core.lagrange.kernels import warm_up
 from solver_core.lagrange.poolmip import MipSearch, PlanPool
 from solver_core.lagrange.relink import Relinked, choose_between
@@ -647,8 +647,9 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
                                          until - max(0.1, RELINK_MARGIN * left))
         return found
 
+    replans = StepClock()  # the last group re-plan's time, across the calls
     searched, n_acc = improve(eng, start, until, batch=SEARCH_BATCH, enough=enough, max_sweeps=SEARCH_SWEEPS,
-                              engines=engines)
+                              engines=engines, clock=replans)
     mip_rate = 0.0  # cost saved per second by the last MIP round
     tried_at = 0  # the pool's size at the last round (0: untried; a pool half as large again is tried anew)
     first_rate = None  # cost the first station and destination sweeps saved per second
@@ -661,7 +662,7 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
         for by_station in (True, False):  # a second plan that comes ends the sweep
             searched, more = improve(eng, searched, until, batch=SEARCH_BATCH,
                                      enough=lambda plan: enough(plan) or second_due(), max_sweeps=1,
-                                     by_station=by_station, engines=engines)
+                                     by_station=by_station, engines=engines, clock=replans)
             n_acc += more
         sweeps_s = time.perf_counter() - started
         sweeps_rate = (entered - searched.cost) / max(sweeps_s, 1e-9)
@@ -678,10 +679,14 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
         return SearchOutcome(plan_rows(searched), n_acc, n_mip, n_lns, pool.size, relinked)
     pending = ready if ready is not None else (lambda: False)
     moves = 0
+    # the last move's time, across the calls; until one is timed, a group re-plan's (the first call's
+    # first move had started whatever the time left: 0.02 s before the deadline at Chicago-Sketch)
+    moves_clock = StepClock(replans.last)
     while not enough(searched) and time.perf_counter() < until:
         # ruin and recreate until plans come (or the second plan), then a round of MIPs over them
         searched, gained = ruin_recreate(eng, searched, until, seed=eng.n_cars + moves,
-                                         enough=lambda plan: enough(plan) or pending() or second_due())
+                                         enough=lambda plan: enough(plan) or pending() or second_due(),
+                                         clock=moves_clock)
         n_lns += gained
         moves += 1
         if second_due():
@@ -781,6 +786,7 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         notes.append("no time left for the search and the price iterations after the start plans")
     if parallel is None:
         parallel = can_fork()
+    counted = True  # whether the search's counts below are known
     if parallel and remaining > 0 and _gap(best) > target_gap and best.sim is not None:
         # the search in a child process on the other core, the prices here, each for the whole budget
         best.shared = mp.get_context("fork").Array("d", best.shared, lock=False)
@@ -827,6 +833,7 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             _offer(best, evaluate(eng, outcome.rows, np.arange(eng.n_cars)))
         except (DeadlineExceeded, RuntimeError) as exc:
             accepted = mip_accepted = lns_accepted = pooled = 0
+            counted = False  # the child's counts went with it
             posted = latest.value()
             if posted is None:
                 notes.append(f"the local search's process gave no plan ({str(exc).splitlines()[0]}): "
@@ -866,8 +873,9 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)  # time the search left over
     gap = _gap(best)
     notes.append(f"plan {best.upper - selfish_cost:+.2f} vs the selfish plan (cheapest sense); local search "
-                 f"accepted {accepted} group re-plans, {mip_accepted} choices among {pooled} generated plans, "
-                 f"{lns_accepted} ruin-and-recreate moves")
+                 + (f"accepted {accepted} group re-plans, {mip_accepted} choices among {pooled} generated plans, "
+                    f"{lns_accepted} ruin-and-recreate moves" if counted else
+                    "counts unknown (its process gave no final answer)"))
     assert best.sim is not None
     if best.prices is not None:  # hand on the prices of the best bound, not the last step's
         eng.mu, eng.lam, eng.pi = best.prices
