@@ -106,7 +106,10 @@ class CostBreakdown:
             setattr(self, t, getattr(self, t) + getattr(other, t))
 
 
-@dataclass(frozen=True, slots=True)
+# Not frozen (read it as a value, do not change it): a frozen one took 4.0 against 1.05 us to make, and
+# a schedule makes one per car and step (at 917 Irish cars its assembly took 363 against 218-238 ms in
+# the solve's finish, and the time kept for that finish is three times a timed sample of it).
+@dataclass(slots=True)
 class TimelineStep:
     """Step k of a car's plan: the mode during [k, k+1), where it is, energy at the start of k.
 
