@@ -130,6 +130,23 @@ def test_never_worse_than_selfish_and_search_helps(data_dir) -> None:  # type: i
     assert any("vs the selfish plan" in n for n in s.notes)
 
 
+def _two_plugs_four_cars():  # type: ignore[no-untyped-def]
+    """Two one-plug stations on a line, four cars that all need a plug: the problem, its engine and
+    the first-come-first-served (selfish) plan evaluated on it."""
+    from solver_core.discretise import Discretisation
+    from solver_core.lagrange.core import Engine
+    from solver_core.lagrange.improve import evaluate, plan_rows
+    from solver_core.solvers.common import split_cars
+    from solver_core.solvers.selfish import selfish_plan
+
+    net = line_network((1, 1, 0, 0), length_km=50.0)
+    p = problem(net, [at_node(f"c{i}", "n0", "n3", 12.0 + (i % 3)) for i in range(4)], horizon=40)
+    disc = Discretisation(p)
+    setups, _ = split_cars(disc)
+    eng = Engine(disc, setups)
+    return p, eng, evaluate(eng, plan_rows(selfish_plan(disc, setups)[1]), np.arange(eng.n_cars))
+
+
 def test_ruin_and_recreate_leaves_the_group_search_local_optimum() -> None:
     """Two one-plug stations, four cars that all need a plug: the group search cannot improve the
     first-come-first-served plan (each group alone finds the plugs taken), taking two or three cars
@@ -139,19 +156,10 @@ def test_ruin_and_recreate_leaves_the_group_search_local_optimum() -> None:
 
     import numpy as np
 
-    from solver_core.discretise import Discretisation
-    from solver_core.lagrange.core import Engine
     from solver_core.lagrange.improve import evaluate, improve, plan_rows
     from solver_core.lagrange.waited import ruin_recreate
-    from solver_core.solvers.common import split_cars
-    from solver_core.solvers.selfish import selfish_plan
 
-    net = line_network((1, 1, 0, 0), length_km=50.0)
-    p = problem(net, [at_node(f"c{i}", "n0", "n3", 12.0 + (i % 3)) for i in range(4)], horizon=40)
-    disc = Discretisation(p)
-    setups, _ = split_cars(disc)
-    eng = Engine(disc, setups)
-    start = evaluate(eng, plan_rows(selfish_plan(disc, setups)[1]), np.arange(eng.n_cars))
+    p, eng, start = _two_plugs_four_cars()
     local, _ = improve(eng, start, time.perf_counter() + 30, batch=8)
     assert local.cost == pytest.approx(start.cost)  # the group search is stuck here
     out, moves = ruin_recreate(eng, local, time.perf_counter() + 5, seed=0)
@@ -170,21 +178,10 @@ def test_search_steps_are_judged_by_the_last_steps_time_across_calls() -> None:
     with time enough, the steps run and the clock holds the last one's time."""
     import time
 
-    import numpy as np
-
-    from solver_core.discretise import Discretisation
-    from solver_core.lagrange.core import Engine
-    from solver_core.lagrange.improve import StepClock, evaluate, improve, plan_rows
+    from solver_core.lagrange.improve import StepClock, improve
     from solver_core.lagrange.waited import ruin_recreate
-    from solver_core.solvers.common import split_cars
-    from solver_core.solvers.selfish import selfish_plan
 
-    net = line_network((1, 1, 0, 0), length_km=50.0)
-    p = problem(net, [at_node(f"c{i}", "n0", "n3", 12.0 + (i % 3)) for i in range(4)], horizon=40)
-    disc = Discretisation(p)
-    setups, _ = split_cars(disc)
-    eng = Engine(disc, setups)
-    start = evaluate(eng, plan_rows(selfish_plan(disc, setups)[1]), np.arange(eng.n_cars))
+    _, eng, start = _two_plugs_four_cars()
     slow = StepClock(last=60.0)  # the last step took a minute; 30 s are left
     assert not slow.fits(time.perf_counter() + 30)
     calls = {"enough": 0}
