@@ -3,13 +3,11 @@ price it term by term from the paths alone (the solver's objective must equal th
 
 from __future__ import annotations
 
-import gc
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
 
+from solver_core.collector import collector_paused
 from solver_core.discretise import Discretisation
 from solver_core.schedule import (
     COST_TERMS,
@@ -97,27 +95,15 @@ def station_cost(disc: Discretisation, u: np.ndarray) -> float:
     return float(w.station_deviation * np.abs(u[rows] - target).sum())
 
 
-@contextmanager
-def _collector_paused() -> Iterator[None]:
-    """The cyclic garbage collector off meanwhile: a schedule is tens of thousands of new objects, all
-    kept, and the collections their allocation set off found nothing to free but took up to a third
-    of the time (0.38-0.59 s against 0.32 s for 917 Irish cars)."""
-    enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if enabled:
-            gc.enable()
-
-
 def assemble_schedule(disc: Discretisation, paths: list[CarPath], unserved: list[UnservedCar], *,
                       solver: str, status: Status, objective: float | None, bound: float | None,
                       wall_seconds: float, notes: list[str] | None = None) -> Schedule:
     """The Schedule for these paths; costs are recomputed here from the paths."""
     v = edge_step_counts(disc, paths)
     u = station_step_counts(disc, paths)
-    with _collector_paused():
+    # tens of thousands of new objects, all kept: the collections their allocation set off had taken
+    # 0.38-0.59 s against 0.32 s for 917 Irish cars
+    with collector_paused():
         plans = [_car_plan(disc, p, v) for p in paths]
     total = CostBreakdown()
     for plan in plans:

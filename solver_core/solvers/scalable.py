@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from solver_core.collector import collector_paused
 from solver_core.deadline import DeadlineExceeded, Feed, Forked, LatestValue, can_fork
 from solver_core.discretise import Discretisation
 from solver_core.lagrange.assemble import car_paths
@@ -716,8 +717,11 @@ def solve_scalable_state(problem: Problem, *, time_limit: float = 60.0, warm_sta
     and OpenBLAS's second thread, spinning against the other process, made the bundle step's small
     QP 46 ms instead of 5.6 ms (Sioux Falls, 2000 cars). The limit is process-wide (OpenBLAS has
     one setting): other threads' BLAS calls run on one thread too while a solve runs, and of two
-    overlapping solves in threads the first to end restores it under the second."""
-    with threadpool_limits(limits=1, user_api="blas"):
+    overlapping solves in threads the first to end restores it under the second. The cyclic garbage
+    collector is paused meanwhile (`collector_paused`, in the search child too): its full collections
+    scanned the whole heap for 0.15-0.19 s, at 1000 Irish cars early in the solve, at 1000
+    Chicago-Sketch cars in its finish, and found little to free."""
+    with threadpool_limits(limits=1, user_api="blas"), collector_paused():
         return _solve_scalable_state(problem, time_limit, warm_start, target_gap, max_iterations, search_share,
                                      parallel)
 
