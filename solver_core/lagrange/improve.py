@@ -65,9 +65,10 @@ def evaluate(eng: Engine, rows: np.ndarray, cars: np.ndarray) -> SimResult:
 class StepClock:
     """The seconds the last step of a search (a group re-plan, a ruin-and-recreate move) took, kept
     across calls, so that a call's first step is judged by it as its later ones are: each call had
-    started its first step whatever the time left, and at Chicago-Sketch, where a group re-plan takes
-    0.3-1.4 s, the search child's second call of its deadline's last moments ran past the deadline
-    and the child was killed (its last posted plan taken, its counts lost)."""
+    started its first step whatever the time left, and at 1000 Chicago-Sketch cars the search child's
+    last calls went on starting steps after its first sweeps had ended 0.02-0.04 s before its
+    deadline; a ruin-and-recreate move begun 0.017 s before it ran past the parent's wait, and the
+    child was killed (its last posted plan taken, its counts lost) in 5 of 6 solves."""
 
     last: float = 0.0
 

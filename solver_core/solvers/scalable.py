@@ -790,7 +790,9 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         notes.append("no time left for the search and the price iterations after the start plans")
     if parallel is None:
         parallel = can_fork()
-    counted = True  # whether the search's counts below are known
+    # the search's (re-plans, MIP choices, ruin-and-recreate moves, pooled plans); None: they went
+    # with a child that gave no final answer
+    counts: tuple[int, int, int, int] | None
     if parallel and remaining > 0 and _gap(best) > target_gap and best.sim is not None:
         # the search in a child process on the other core, the prices here, each for the whole budget
         best.shared = mp.get_context("fork").Array("d", best.shared, lock=False)
@@ -830,14 +832,12 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             notes.append(f"{dropped} stronger iterations' plans did not fit the search's feed (FEED_PLANS)")
         try:
             outcome = child.result(deadline - time.perf_counter() + CHILD_GRACE * remaining)
-            accepted, mip_accepted, lns_accepted, pooled = (outcome.replans, outcome.mip_choices,
-                                                            outcome.lns_moves, outcome.pooled)
+            counts = (outcome.replans, outcome.mip_choices, outcome.lns_moves, outcome.pooled)
             if outcome.relinked is not None:
                 notes.append(outcome.relinked.describe())
             _offer(best, evaluate(eng, outcome.rows, np.arange(eng.n_cars)))
         except (DeadlineExceeded, RuntimeError) as exc:
-            accepted = mip_accepted = lns_accepted = pooled = 0
-            counted = False  # the child's counts went with it
+            counts = None
             posted = latest.value()
             if posted is None:
                 notes.append(f"the local search's process gave no plan ({str(exc).splitlines()[0]}): "
@@ -868,18 +868,22 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             _offer(best, evaluate(eng, out.rows, np.arange(eng.n_cars)))
             return out.replans, out.mip_choices, out.lns_moves, out.pooled
 
-        accepted, _, _, _ = search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
+        first, _, _, _ = search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
         dual_end = deadline - (1.0 - FIRST_SEARCH_SHARE) * search_share * remaining
         _bound_refinement(eng, best, dual, selfish, dual_end, (1.0 - search_share) * remaining,
                           target_gap, max_iterations, notes, post=lambda rows: generated.append(rows.copy()))
         more, mip_accepted, lns_accepted, pooled = search(deadline, last=True)
-        accepted += more
+        counts = (first + more, mip_accepted, lns_accepted, pooled)
         _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)  # time the search left over
     gap = _gap(best)
+    if counts is None:
+        search_note = "counts unknown (its process gave no final answer)"
+    else:
+        replans, choices, moves, pooled = counts
+        search_note = (f"accepted {replans} group re-plans, {choices} choices among {pooled} generated plans, "
+                       f"{moves} ruin-and-recreate moves")
     notes.append(f"plan {best.upper - selfish_cost:+.2f} vs the selfish plan (cheapest sense); local search "
-                 + (f"accepted {accepted} group re-plans, {mip_accepted} choices among {pooled} generated plans, "
-                    f"{lns_accepted} ruin-and-recreate moves" if counted else
-                    "counts unknown (its process gave no final answer)"))
+                 f"{search_note}")
     assert best.sim is not None
     if best.prices is not None:  # hand on the prices of the best bound, not the last step's
         eng.mu, eng.lam, eng.pi = best.prices
