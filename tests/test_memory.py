@@ -130,3 +130,28 @@ def test_a_filled_arrays_mapping_is_reused_once_it_is_dropped_and_never_while_in
     del b
     gc.collect()
     assert sum(len(m) for ms in memory._recycled.values() for m in ms) <= memory.RECYCLE_BYTES
+
+
+def test_an_engine_made_to_wipe_its_value_tensors_on_fork_keeps_them_here_and_a_child_sees_zeros() -> None:
+    """The scalable solver's engine (`Engine(..., wipe_on_fork=True)`): its search child never reads the
+    value tensors, so they are not shared with it, and this process's next backward pass copies no page."""
+    if not hasattr(os, "fork") or not sys.platform.startswith("linux"):
+        pytest.skip("MADV_WIPEONFORK is Linux's (4.14+) and needs fork")
+    from solver_core.discretise import Discretisation
+    from solver_core.lagrange.core import Engine
+    from solver_core.scenarios import sioux_falls
+    from solver_core.solvers.common import split_cars
+
+    disc = Discretisation(sioux_falls(30, seed=1))
+    setups, _ = split_cars(disc)
+    plain, wiped = Engine(disc, setups), Engine(disc, setups, wipe_on_fork=True)
+    for eng in (plain, wiped):
+        eng.backward()
+    V, kept = wiped.blocks[0].V, plain.blocks[0].V
+    finite = np.isfinite(V)
+    assert finite.any() and np.array_equal(V, kept)  # the same values here
+    assert _child_reads(V) == 0.0  # a child sees zeros
+    shared = fresh_memory(kept.shape, np.float32)  # mapped as an engine's own tensors are
+    shared[...] = np.where(np.isfinite(kept), kept, 0.0)
+    assert float(shared.sum()) > 0 and _child_reads(shared) == float(shared.sum())  # shared: not wiped
+    assert np.array_equal(V, kept)  # and this process keeps its values

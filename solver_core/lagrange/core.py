@@ -92,9 +92,15 @@ class SimResult:
 class Engine:
     """Value tensors, multipliers and simulations for a set of served cars."""
 
-    def __init__(self, disc: Discretisation, setups: list[CarSetup], dtype: type = np.float32) -> None:
+    def __init__(self, disc: Discretisation, setups: list[CarSetup], dtype: type = np.float32, *,
+                 wipe_on_fork: bool = False) -> None:
+        """`wipe_on_fork`: the value tensors are seen as zeros in a forked child, not shared with it
+        (`memory.fresh_memory`), for an engine whose children never read them (the scalable solver's:
+        its search child re-plans with engines of its own), so that this process's next backward pass
+        copies none of their pages."""
         self.disc = disc
         self.dtype = dtype  # of the value tensors: float32 halves the memory traffic of the DP
+        self.wipe_on_fork = wipe_on_fork
         self.setups = setups
         net = disc.network
         w = disc.weights
@@ -216,7 +222,7 @@ class Engine:
             vctg[:, :, g] = cost_to_go(disc, blk.vehicle, dest, arr)
         blk.vctg = vctg
         started = time.perf_counter()
-        blk.V = fresh_memory((H + 1, N, Lp, G), self.dtype, fill=INF)
+        blk.V = fresh_memory((H + 1, N, Lp, G), self.dtype, fill=INF, wipe_on_fork=self.wipe_on_fork)
         # fresh memory's first touch can cost more than a backward pass over it (0.3-0.7 s per GB in
         # small pages here, 2.2 s in huge pages): what the waited-steps DP's slices, mapped the same
         # way (`memory.fresh_memory`), will cost

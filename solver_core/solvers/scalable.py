@@ -757,7 +757,10 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
                                   status=Status(TerminationCondition.OPTIMAL, "no car to plan"), objective=None,
                                   bound=None, wall_seconds=time.perf_counter() - t0, notes=notes)
         return sched, WarmStart()
-    eng = Engine(disc, setups)
+    # its value tensors wiped in the search child, which never reads them: the first backward pass
+    # after the fork had copied every page of them (0.22 s at 1000 Chicago-Sketch cars, 1.4 s where
+    # the new pages were slow to make)
+    eng = Engine(disc, setups, wipe_on_fork=True)
     notes.append(f"{sum(b.real for b in eng.blocks)} (vehicle, destination) groups in {len(eng.blocks)} vehicle types")
     best = _Best()
     keep = {}
