@@ -155,3 +155,36 @@ def test_an_engine_made_to_wipe_its_value_tensors_on_fork_keeps_them_here_and_a_
     shared[...] = np.where(np.isfinite(kept), kept, 0.0)
     assert float(shared.sum()) > 0 and _child_reads(shared) == float(shared.sum())  # shared: not wiped
     assert np.array_equal(V, kept)  # and this process keeps its values
+
+
+def test_the_scalable_solver_holds_neither_its_start_plans_engine_nor_shares_its_own_with_the_child(
+        monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The start plans' float64 engine is freed before the price iterations (held, its tensors had made
+    the slices take pages never used before: 1.5 s for 392 MB at 1000 Chicago-Sketch cars), and the
+    engine the prices move on is made with its tensors wiped in the search child."""
+    import weakref
+
+    from solver_core.scenarios import sioux_falls
+    from solver_core.solvers import scalable
+
+    started: list[weakref.ref] = []  # type: ignore[type-arg]
+    seen: dict[str, object] = {}
+    real_start, real_refine = scalable.start_plans, scalable._bound_refinement
+
+    def start_plans(*args, **kwargs):  # type: ignore[no-untyped-def]
+        out = real_start(*args, **kwargs)
+        started.append(weakref.ref(out[0]))
+        return out
+
+    def refine(eng, *args, **kwargs):  # type: ignore[no-untyped-def]
+        seen["start engine alive"] = any(r() is not None for r in started)
+        seen["wiped"] = eng.wipe_on_fork
+        return real_refine(eng, *args, **kwargs)
+
+    monkeypatch.setattr(scalable, "start_plans", start_plans)
+    monkeypatch.setattr(scalable, "_bound_refinement", refine)
+    if not scalable.can_fork():
+        pytest.skip("the search child needs fork")
+    sched, _ = scalable.solve_scalable_state(sioux_falls(300, seed=2), time_limit=2.0, target_gap=0.0, parallel=True)
+    assert sched.objective is not None and started
+    assert seen == {"start engine alive": False, "wiped": True}
