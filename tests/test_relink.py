@@ -131,6 +131,39 @@ def test_the_search_relinks_once_with_the_second_plan() -> None:
     assert _schedule_problems(p, eng, out.rows) == []
 
 
+def test_a_target_met_while_the_second_plan_is_searched_ends_the_search_without_a_choice() -> None:
+    """The stop rule becomes true for the plan searched so far once the second plan is taken (as when
+    the bound rises meanwhile): the second search stops at once and no MIP chooses between the two
+    (it had run whatever the gap: warm solves at 1000 Irish cars went on to 3.7-4.4 s of 5)."""
+    p = congested_sioux_falls()
+    eng, rows, walk = _two_plans(p)
+    start = evaluate(eng, rows, np.arange(eng.n_cars))
+    handed, taken = [walk], []
+
+    def second() -> list[np.ndarray]:
+        taken.append(time.perf_counter())
+        out = handed[:]
+        handed.clear()
+        return out
+
+    judged: list[float] = []  # costs judged since the second plan was taken
+
+    def enough(plan) -> bool:  # type: ignore[no-untyped-def]
+        """Met for a plan no dearer than the start's from the third judgment after the second plan is
+        taken on (the bound risen while the second plan is searched), never for the walk's dearer ones."""
+        if taken:
+            judged.append(plan.cost)
+        return len(judged) > 2 and plan.cost <= start.cost
+
+    t = time.perf_counter()
+    out = scalable._search(eng, start, t + 20.0, enough, last=True, second=second, second_ready=lambda: True)
+    assert len(taken) == 1 and out.relinked is None  # no choice between the two plans
+    assert max(judged) > start.cost  # the second search's plans were judged (the walk is dearer)
+    assert time.perf_counter() - t < 10.0  # not the search's 20 s
+    plan = evaluate(eng, out.rows, np.arange(eng.n_cars))
+    assert plan.cost <= start.cost and enough(plan) and within_capacity(eng, plan)
+
+
 @pytest.mark.skipif(not can_fork(), reason="relinking runs with the search in a forked child")
 def test_a_warm_solve_relinks(data_dir) -> None:  # type: ignore[no-untyped-def]
     """On a warm start the solve hands the search child the capacity walk at the previous prices

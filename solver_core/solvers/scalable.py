@@ -642,7 +642,14 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
         if not came or left < RELINK_MIN_SECONDS or enough(plan):
             return plan
         other = evaluate(eng, came[0].astype(np.int64), np.arange(eng.n_cars))
-        branch = _search(eng, other, time.perf_counter() + RELINK_SEARCH * left, enough, last=True)
+        # the plan searched so far is judged again as the bound rises meanwhile (only the second search's
+        # plans were, and then the choice's MIP ran whatever their gap: warm solves at 1000 Irish cars
+        # whose plans had met their target went on to 3.7-4.4 s of their 5)
+        branch = _search(eng, other, time.perf_counter() + RELINK_SEARCH * left,
+                         lambda found: enough(found) or enough(plan), last=True)
+        searched = evaluate(eng, branch.rows, np.arange(eng.n_cars))
+        if enough(plan) or enough(searched):  # the target met: the cheaper, with no choice between them
+            return min(plan, searched, key=lambda found: found.cost)
         # HiGHS may overrun its time limit by a little, and the choice is priced after it
         found, relinked = choose_between(eng, plan, plan_rows(plan), branch.rows,
                                          until - max(0.1, RELINK_MARGIN * left))
