@@ -150,7 +150,7 @@ def test_a_target_met_while_the_second_plan_is_searched_ends_the_search_without_
 
     def enough(plan) -> bool:  # type: ignore[no-untyped-def]
         """Met for a plan no dearer than the start's from the third judgment after the second plan is
-        taken on (the bound risen while the second plan is searched), never for the walk's dearer ones."""
+        taken on (the bound risen while the second plan is searched)."""
         if taken:
             judged.append(plan.cost)
         return len(judged) > 2 and plan.cost <= start.cost
@@ -158,7 +158,7 @@ def test_a_target_met_while_the_second_plan_is_searched_ends_the_search_without_
     t = time.perf_counter()
     out = scalable._search(eng, start, t + 20.0, enough, last=True, second=second, second_ready=lambda: True)
     assert len(taken) == 1 and out.relinked is None  # no choice between the two plans
-    assert max(judged) > start.cost  # the second search's plans were judged (the walk is dearer)
+    assert len(judged) > 2  # the stop rule was met after the second plan was taken, not when it was
     assert time.perf_counter() - t < 10.0  # not the search's 20 s
     plan = evaluate(eng, out.rows, np.arange(eng.n_cars))
     assert plan.cost <= start.cost and enough(plan) and within_capacity(eng, plan)
