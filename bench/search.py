@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
                     disc = Discretisation(p)
                     setups, _ = split_cars(disc)
                     eng = Engine(disc, setups)
-                    _, selfish, _, _ = start_plans(disc, setups, {})
+                    selfish, _, _ = start_plans(disc, setups, {})
                     first = evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars))
                     starts = [("selfish", first)]
                     for k in args.walk_after:

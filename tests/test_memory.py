@@ -165,23 +165,24 @@ def test_the_scalable_solver_holds_neither_its_start_plans_engine_nor_shares_its
     import weakref
 
     from solver_core.scenarios import sioux_falls
-    from solver_core.solvers import scalable
+    from solver_core.solvers import scalable, selfish
 
     started: list[weakref.ref] = []  # type: ignore[type-arg]
     seen: dict[str, object] = {}
-    real_start, real_refine = scalable.start_plans, scalable._bound_refinement
+    real_engine, real_refine = selfish.Engine, scalable._bound_refinement
 
-    def start_plans(*args, **kwargs):  # type: ignore[no-untyped-def]
-        out = real_start(*args, **kwargs)
-        started.append(weakref.ref(out[0]))
-        return out
+    def engine(*args, **kwargs):  # type: ignore[no-untyped-def]
+        """The start plans' engine, watched."""
+        made = real_engine(*args, **kwargs)
+        started.append(weakref.ref(made))
+        return made
 
     def refine(eng, *args, **kwargs):  # type: ignore[no-untyped-def]
         seen["start engine alive"] = any(r() is not None for r in started)
         seen["wiped"] = eng.wipe_on_fork
         return real_refine(eng, *args, **kwargs)
 
-    monkeypatch.setattr(scalable, "start_plans", start_plans)
+    monkeypatch.setattr(selfish, "Engine", engine)
     monkeypatch.setattr(scalable, "_bound_refinement", refine)
     if not scalable.can_fork():
         pytest.skip("the search child needs fork")

@@ -82,10 +82,10 @@ def test_warm_plan_replays_the_previous_plan(data_dir) -> None:  # type: ignore[
     moves (the next tick starts where the last one ended, not from selfish); moves that no longer
     fit the car's state are refused."""
     from solver_core.discretise import Discretisation
-    from solver_core.lagrange.core import K_DRIVE
+    from solver_core.lagrange.core import K_DRIVE, Engine
     from solver_core.rhc import advance
     from solver_core.solvers.common import split_cars
-    from solver_core.solvers.selfish import replayable, start_plans
+    from solver_core.solvers.selfish import plans_on, replayable
 
     p0 = irish(120, seed=4)
     s0, ws = solve_scalable_state(p0, time_limit=6)
@@ -95,7 +95,8 @@ def test_warm_plan_replays_the_previous_plan(data_dir) -> None:  # type: ignore[
     w1 = ws.shifted(1)
     keep = {c: m for c, s in enumerate(setups) if (m := w1.remaining_moves(s.car.id)) is not None}
     assert len(keep) == len(setups)
-    eng, _, replay, kept = start_plans(disc, setups, keep)
+    eng = Engine(disc, setups, dtype=np.float64)
+    _, replay, kept = plans_on(eng, keep)
     assert replay is not None and kept == len(setups)
     s1 = solve_scalable(p1, time_limit=6, warm_start=w1)
     _valid(p1, s1)
@@ -378,7 +379,7 @@ def test_station_batches_improve_where_destination_batches_have_converged(data_d
     p = irish(400, seed=1)
     disc = Discretisation(p)
     setups, _ = split_cars(disc)
-    _, selfish, _, _ = start_plans(disc, setups, {})
+    selfish, _, _ = start_plans(disc, setups, {})
     eng = Engine(disc, setups)
     far = float("inf")
     conv = evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars))
@@ -411,7 +412,7 @@ def test_group_engines_kept_across_search_calls_give_the_same_plans(data_dir, mo
     p = irish(150, seed=3)
     disc = Discretisation(p)
     setups, _ = split_cars(disc)
-    _, selfish, _, _ = start_plans(disc, setups, {})
+    selfish, _, _ = start_plans(disc, setups, {})
     eng = Engine(disc, setups)
     start = evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars))
     far = float("inf")

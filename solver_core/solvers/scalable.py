@@ -777,10 +777,7 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             if m is not None:
                 keep[c] = m
     warm_up()  # the kernels loaded first: a process's first solve must not take their loading for slowness
-    # (the start plans' own engine not held: a local `_` had kept its float64 tensors, 748 MB at 1000
-    # Chicago-Sketch cars, for the whole solve, and the slices then took pages never used before,
-    # 1.5 s for 392 MB where those were slow to make, against 0.16-0.18 s for pages freed before)
-    selfish, warm_plan, kept = start_plans(disc, setups, keep)[1:]
+    selfish, warm_plan, kept = start_plans(disc, setups, keep)
     deadline = t0 + max(0.1, time_limit - _finish_reserve(_finish_probe(eng, selfish, disc), time_limit))
     _offer(best, evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars)))
     selfish_cost = best.upper
@@ -928,7 +925,7 @@ def engine_from_state(problem: Problem, state: WarmStart) -> tuple[Engine, np.nd
     disc = Discretisation(problem)
     setups, _ = split_cars(disc)
     keep = {c: m for c, s in enumerate(setups) if (m := state.remaining_moves(s.car.id)) is not None}
-    selfish, replayed = start_plans(disc, setups, keep)[1:3]  # (their engine freed before this one is made)
+    selfish, replayed, _ = start_plans(disc, setups, keep)
     eng = Engine(disc, setups)
     _apply_warm(eng, state)
     return eng, plan_rows(replayed if replayed is not None else selfish)

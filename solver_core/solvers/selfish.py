@@ -198,31 +198,36 @@ def selfish_plan(disc: Discretisation, setups: list[CarSetup], *, fastest: bool 
     """The engine (float64 values: exact ties, so the baseline is reproducible) and the realised
     decisions of the selfish baseline (only `decisions` of the result is filled): each car's lone
     fastest plan (`fastest`) or its lone cheapest one."""
-    if not fastest:
-        eng, selfish, _, _ = start_plans(disc, setups, {})
-        return eng, selfish
     eng = Engine(disc, setups, dtype=np.float64)
+    if not fastest:
+        return eng, plans_on(eng, {})[0]
     timed = TimeOnlyDiscretisation(disc.problem)
     lone = Engine(timed, [timed.cars[s.index] for s in setups], dtype=np.float64)
     return eng, play_fcfs(eng, lone_moves(lone, congestion=0.0, waiting=timed.ts_h))
 
 
 def start_plans(disc: Discretisation, setups: list[CarSetup],
-                keep: dict[int, list[tuple[int, int]]]) -> tuple[Engine, SimResult, SimResult | None, int]:
-    """The cheapest selfish plan, and (when `keep` is not empty) the same except that each car c of
-    `keep` follows `keep[c]` (its previous tick's remaining moves) where those are still
-    `replayable`, with the number of cars that did."""
-    eng = Engine(disc, setups, dtype=np.float64)
+                keep: dict[int, list[tuple[int, int]]]) -> tuple[SimResult, SimResult | None, int]:
+    """`plans_on` a float64 engine of its own, freed as they return: a solve that had held the engine
+    (748 MB of tensors at 1000 Chicago-Sketch cars) made its slices on pages never used before, 1.5 s
+    for 392 MB against 0.15-0.21 s on pages freed a moment before."""
+    return plans_on(Engine(disc, setups, dtype=np.float64), keep)
+
+
+def plans_on(eng: Engine, keep: dict[int, list[tuple[int, int]]]) -> tuple[SimResult, SimResult | None, int]:
+    """On `eng` (float64 values: exact ties), the cheapest selfish plan, and (when `keep` is not
+    empty) the same except that each car c of `keep` follows `keep[c]` (its previous tick's remaining
+    moves) where those are still `replayable`, with the number of cars that did."""
     moves = lone_moves(eng, congestion=eng.w_cong, waiting=eng.w_wait)
     selfish = play_fcfs(eng, moves)
     if not keep:
-        return eng, selfish, None, 0
+        return selfish, None, 0
     kept = 0
     for c, m in keep.items():
         if replayable(eng, c, m):
             moves[c] = m
             kept += 1
-    return eng, selfish, play_fcfs(eng, moves, lone=eng), kept
+    return selfish, play_fcfs(eng, moves, lone=eng), kept
 
 
 def solve_selfish(problem: Problem, *, time_limit: float = 60.0) -> Schedule:
