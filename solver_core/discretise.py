@@ -119,6 +119,9 @@ class Discretisation:
         self.cost_to_go_arcs: dict[Vehicle, tuple[np.ndarray, ...]] = {}
         #: per-vehicle arrays of the Lagrangian engine by (vehicle, dtype), filled by lagrange.core
         self.engine_arrays: dict[tuple[Vehicle, str], tuple[np.ndarray, list[np.ndarray], np.ndarray]] = {}
+        #: the network's arrays of the Lagrangian engine (edge order, station rows), by name, filled by
+        #: lagrange.core: every engine on this discretisation shares them (none writes to them)
+        self.engine_network: dict[str, np.ndarray] = {}
         self.cars = [self._setup(i, car) for i, car in enumerate(problem.cars)]
 
     def tables(self, vehicle: Vehicle) -> VehicleTables:

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+from collections import Counter
+
 import numpy as np
 import pytest
 
@@ -46,12 +49,22 @@ def _mid_run(data_dir) -> Problem:  # type: ignore[no-untyped-def]
     return advance(p, solve_scalable(p, time_limit=3), steps=6)
 
 
+def _one_group(data_dir) -> Problem:  # type: ignore[no-untyped-def]
+    """The cars of the most common destination of an Irish scenario: one block of one group, the
+    local search's batches, which `kernels.backward_one_group` computes."""
+    p = irish(300, seed=4)
+    dests = Counter(c.destination for c in p.cars)
+    return dataclasses.replace(p, cars=tuple(c for c in p.cars if c.destination == dests.most_common(1)[0][0]))
+
+
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
-@pytest.mark.parametrize("make", [lambda d: irish(60, seed=4, vehicles=VEHICLE_MIX), _mid_run],
-                         ids=["irish-mix", "sioux-mid-run"])
+@pytest.mark.parametrize("make", [lambda d: irish(60, seed=4, vehicles=VEHICLE_MIX), _mid_run, _one_group],
+                         ids=["irish-mix", "sioux-mid-run", "irish-one-group"])
 def test_kernel_matches_numpy_reference(data_dir, make, dtype) -> None:  # type: ignore[no-untyped-def]
     p = make(data_dir)
     eng = _engine(p, dtype, seed=1)
+    if make is _one_group:  # the kernel for one group runs, with cars at several start levels
+        assert [blk.V.shape[3] for blk in eng.blocks] == [1] and np.unique(eng.start_level).size > 1
     eng.backward(reference=True)
     ref = _tensors(eng)
     ref_values = eng.car_values()

@@ -27,7 +27,7 @@ import numpy as np
 
 from solver_core.costtogo import cost_to_go
 from solver_core.discretise import CarSetup, Discretisation, VehicleTables
-from solver_core.lagrange.kernels import backward_layers, forward_walk, live_states
+from solver_core.lagrange.kernels import backward_layers, backward_one_group, forward_walk, live_states
 from solver_core.lagrange.memory import fresh_memory
 from solver_core.vehicle import Vehicle
 
@@ -89,6 +89,40 @@ class SimResult:
     decisions: list[tuple[np.ndarray, ...]]  # (cars, k, kind, arg, node, level)
 
 
+def _network_arrays(disc: Discretisation) -> dict[str, np.ndarray]:
+    """The engine's arrays that depend on the network alone. Out-edges padded per node (`out_pad`,
+    -1 past a node's last), and an edge order for the min over out-edges without `reduceat`: nodes
+    sorted by out-degree (descending) as `out_nodes`; slot j lists the j-th out-edge of the first
+    `slot_count[j]` of them, and `perm` concatenates the slots, so each slot is a contiguous block of
+    edges whose tails are a prefix of `out_nodes`. Stations: every station node (`st_all`, chargers
+    `S_all`, row by node `st_row`) and the chargeable ones (`st_ch`, row by node `ch_row`, their rows
+    in `st_all`: `ch_to_all`); -1 where a node has none."""
+    N = len(disc.network.nodes)
+    out = [list(x) for x in disc.network.out_edges]
+    deg = np.array([len(x) for x in out], dtype=np.int64)
+    out_pad = np.full((N, max(int(deg.max(initial=0)), 1)), -1, dtype=np.int64)
+    for n, es in enumerate(out):
+        out_pad[n, : len(es)] = es
+    order = np.argsort(-deg, kind="stable")
+    out_nodes = order[deg[order] > 0]
+    slot_count = np.array([int((deg > j).sum()) for j in range(int(deg.max(initial=0)))], dtype=np.int64)
+    perm = np.array([out[n][j] for j, c in enumerate(slot_count.tolist()) for n in out_nodes[:c]], dtype=np.int64)
+    st_all = np.array(disc.station_nodes, dtype=np.int64)
+    S_all = disc.chargers[st_all].astype(np.int64) if st_all.size else np.zeros(0, np.int64)
+    st_row = np.full(N, -1, dtype=np.int64)
+    st_row[st_all] = np.arange(st_all.size)
+    st_ch = st_all[S_all > 0]
+    ch_row = np.full(N, -1, dtype=np.int64)
+    ch_row[st_ch] = np.arange(st_ch.size)
+    arrays = {"out_pad": out_pad, "out_nodes": out_nodes, "slot_count": slot_count, "perm": perm,
+              "slot_start": np.concatenate([[0], np.cumsum(slot_count)]).astype(np.int64),
+              "st_all": st_all, "S_all": S_all, "st_row": st_row, "st_ch": st_ch, "ch_row": ch_row,
+              "ch_to_all": st_row[st_ch]}
+    # shared by every engine on the discretisation, so never written to; not flagged read-only, which
+    # would make numba compile (and `kernels.warm_up` miss) another version of every kernel
+    return arrays
+
+
 class Engine:
     """Value tensors, multipliers and simulations for a set of served cars."""
 
@@ -116,21 +150,19 @@ class Engine:
         self.tau = disc.edge_steps.astype(np.int64)
         self.head = disc.edge_head
         self.tail = disc.edge_tail
-        out = [list(x) for x in net.out_edges]
-        dout = max((len(x) for x in out), default=0)
-        self.out_pad = np.full((N, max(dout, 1)), -1, dtype=np.int64)
-        for n, es in enumerate(out):
-            self.out_pad[n, : len(es)] = es
-        self._edge_slots(out)
+        if not disc.engine_network:  # the local search makes an engine per batch: made once
+            disc.engine_network.update(_network_arrays(disc))
+        arrays = disc.engine_network
+        self.out_pad = arrays["out_pad"]
+        # edge order for the min over out-edges (`_network_arrays`)
+        self.out_nodes, self.perm, self.slot_start = arrays["out_nodes"], arrays["perm"], arrays["slot_start"]
+        self.slot_count = [int(c) for c in arrays["slot_count"]]
         # stations: all station nodes (cost term) and the chargeable ones (charge arcs)
-        self.st_all = np.array(disc.station_nodes, dtype=np.int64)
-        self.S_all = disc.chargers[self.st_all].astype(np.int64) if self.st_all.size else np.zeros(0, np.int64)
-        self.st_row = np.full(N, -1, dtype=np.int64)  # node -> row in st_all
-        self.st_row[self.st_all] = np.arange(self.st_all.size)
-        self.st_ch = self.st_all[self.S_all > 0]
-        self.ch_row = np.full(N, -1, dtype=np.int64)  # node -> row in st_ch
-        self.ch_row[self.st_ch] = np.arange(self.st_ch.size)
-        self.ch_to_all = self.st_row[self.st_ch]
+        self.st_all, self.S_all = arrays["st_all"], arrays["S_all"]
+        self.st_row = arrays["st_row"]  # node -> row in st_all
+        self.st_ch = arrays["st_ch"]
+        self.ch_row = arrays["ch_row"]  # node -> row in st_ch
+        self.ch_to_all = arrays["ch_to_all"]
         # cars
         n_cars = len(setups)
         self.n_cars = n_cars
@@ -189,22 +221,8 @@ class Engine:
         H = self.H
         if self.n_cars == 0:
             return np.full(self.N, H, dtype=np.int64)
-        starts = np.unique(np.stack([self.start_node, self.start_step]), axis=1)
-        reach = starts[1][:, None] + self.disc.fewest_steps[starts[0]]
+        reach = self.start_step[:, None] + self.disc.fewest_steps[self.start_node]
         return np.minimum(reach.min(axis=0), H).astype(np.int64)
-
-    def _edge_slots(self, out: list[list[int]]) -> None:
-        """Edge order for the min over out-edges without `reduceat`: nodes sorted by out-degree
-        (descending) as `out_nodes`; slot j lists the j-th out-edge of the first `slot_count[j]` of
-        them, and `perm` concatenates the slots, so each slot is a contiguous block of edges whose
-        tails are a prefix of `out_nodes`."""
-        deg = np.array([len(x) for x in out], dtype=np.int64)
-        order = np.argsort(-deg, kind="stable")
-        self.out_nodes = order[deg[order] > 0]
-        self.slot_count = [int((deg > j).sum()) for j in range(int(deg.max(initial=0)))]
-        self.perm = np.array([out[n][j] for j, c in enumerate(self.slot_count) for n in self.out_nodes[:c]],
-                             dtype=np.int64)
-        self.slot_start = np.concatenate([[0], np.cumsum(self.slot_count)]).astype(np.int64)
 
     def _new_block(self, vehicle: Vehicle) -> Block:
         t = self.disc.tables(vehicle)
@@ -320,9 +338,13 @@ class Engine:
         if reference:
             self._backward_block_numpy(blk, V, pi, dc[self.perm], chc, after_wait)
             return
-        backward_layers(V, after_wait, pi, chc, self.ch_row, blk.gain, self.out_pad, self.tau, self.head, blk.cons,
-                        dc, blk.dest, blk.arr, self.first_step if first_step is None else first_step, blk.live,
-                        blk.lmin, blk.P, blk.L1, self.H)
+        if V.shape[3] == 1:  # the level axis contiguous, so the one-group kernel's loops vectorise
+            kernel, V, after_wait = backward_one_group, V[..., 0], after_wait[..., 0]
+        else:
+            kernel = backward_layers
+        kernel(V, after_wait, pi, chc, self.ch_row, blk.gain, self.out_pad, self.tau, self.head, blk.cons,
+               dc, blk.dest, blk.arr, self.first_step if first_step is None else first_step, blk.live,
+               blk.lmin, blk.P, blk.L1, self.H)
 
     def _backward_block_numpy(self, blk: Block, V: np.ndarray, pi: np.ndarray, dc: np.ndarray, chc: np.ndarray,
                               after_wait: np.ndarray) -> None:

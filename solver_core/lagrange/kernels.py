@@ -90,6 +90,78 @@ def backward_layers(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, chc: 
                     V[k, n, li, g] = x
 
 
+@njit(cache=True, nogil=True, fastmath={"nnan"})
+def backward_one_group(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, chc: np.ndarray, ch_row: np.ndarray,
+                       gain: np.ndarray, out_pad: np.ndarray, tau: np.ndarray, head: np.ndarray, cons: np.ndarray,
+                       dc: np.ndarray, dest: np.ndarray, arr: np.ndarray, first_step: np.ndarray, live: np.ndarray,
+                       lmin: int, P: int, L1: int, H: int) -> None:  # pragma: no cover - compiled
+    """`backward_layers` for a block of one group, its tensors given as V[k, n, level] (the group axis
+    dropped, so the levels are contiguous), vectorised over the levels instead of the groups: each
+    option of a (step, node) is one pass over the span of its live levels (a charge's where the
+    station gains that many levels), and the live levels take the minimum, the others are left as
+    they are. The same sums and minima as `backward_layers` (only their order differs, and a minimum
+    of non-NaN floats is exact), so the same values bit for bit. Every loop indexes slices by its
+    range variable: an index such as `P + l - cons[e]` would be checked for wrapping around, which
+    keeps LLVM from vectorising the loop. The local search re-plans one destination group at a time."""
+    N = V.shape[1]
+    Dmax = chc.shape[2] - 1
+    best = np.empty((2, L1), dtype=V.dtype)
+    p0 = pi[0]
+    d0, a0 = dest[0], arr[0]
+    gains = gain.astype(V.dtype)  # compared in the values' width, so the charge loop vectorises
+    for k in range(H - 1, -1, -1):
+        for n in range(N):
+            if k < first_step[n]:
+                continue
+            lo, hi = L1, 0  # the live levels lie in lo..hi-1
+            for l in range(L1):
+                if live[k, n, l]:
+                    lo, hi = min(lo, l), l + 1
+            if lo >= hi:
+                continue
+            m = hi - lo
+            cur = best[0, lo:hi]
+            src = after_wait[k + 1, n, P + lo: P + hi]
+            for i in range(m):
+                cur[i] = src[i] + p0
+            r = 0
+            s = ch_row[n]
+            if s >= 0:
+                g_n = gains[n, lo:hi]
+                for d in range(1, Dmax + 1):
+                    c = chc[s, k, d]
+                    cur, nxt = best[r, lo:hi], best[1 - r, lo:hi]
+                    src = V[k + 1, n, P + lo + d: P + hi + d]
+                    for i in range(m):
+                        y = np.minimum(cur[i], src[i] + c)
+                        nxt[i] = y if g_n[i] >= d else cur[i]
+                    r = 1 - r
+            for j in range(out_pad.shape[1]):
+                e = out_pad[n, j]
+                if e < 0:
+                    break
+                t = min(k + tau[e], H)
+                lj = P - cons[e]
+                c = dc[e, k]
+                cur, nxt = best[r, lo:hi], best[1 - r, lo:hi]
+                src = V[t, head[e], lj + lo: lj + hi]
+                for i in range(m):
+                    nxt[i] = np.minimum(cur[i], src[i] + c)
+                r = 1 - r
+            cur = best[r, lo:hi]
+            out = V[k, n, P + lo: P + hi]
+            alive = live[k, n, lo:hi]
+            top = 0 if n != d0 else max(0, a0 - lo)  # from here on the destination's levels (value 0)
+            floor = max(0, lmin - lo)  # below it INF
+            for i in range(m):
+                x = cur[i]
+                if n == d0 and i >= top:
+                    x = 0.0
+                if i < floor:
+                    x = np.inf
+                out[i] = x if alive[i] else out[i]
+
+
 def live_states(start_step: np.ndarray, start_node: np.ndarray, start_level: np.ndarray, ch_row: np.ndarray,
                 gain: np.ndarray, Dmax: int, out_pad: np.ndarray, tau: np.ndarray, head: np.ndarray,
                 cons: np.ndarray, H: int, N: int, L1: int) -> np.ndarray:
@@ -418,10 +490,11 @@ def warm_up() -> None:
     for f in (np.float32, np.float64):
         V = np.full((2, 1, 3, 1), np.inf, dtype=f)
         V[1, 0, 1, 0] = 0.0
-        backward_layers(V, V, np.zeros(1, f), np.zeros((0, 1, 1), f), np.full(1, -1, i64), np.zeros((1, 1), i64),
-                        np.full((1, 1), -1, i64), np.ones(0, i64), np.zeros(0, i64), np.zeros(0, i64),
-                        np.zeros((0, 1), f), np.zeros(1, i64), np.zeros(1, i64), np.zeros(1, i64),
-                        np.ones((1, 1, 1), np.bool_), 0, 1, 1, 1)
+        for kernel, W in ((backward_layers, V), (backward_one_group, V[..., 0])):
+            kernel(W, W, np.zeros(1, f), np.zeros((0, 1, 1), f), np.full(1, -1, i64), np.zeros((1, 1), i64),
+                   np.full((1, 1), -1, i64), np.ones(0, i64), np.zeros(0, i64), np.zeros(0, i64),
+                   np.zeros((0, 1), f), np.zeros(1, i64), np.zeros(1, i64), np.zeros(1, i64),
+                   np.ones((1, 1, 1), np.bool_), 0, 1, 1, 1)
         one, none = np.zeros(1, i64), np.zeros(0, i64)
         forward_walk(V, 1, one, one.copy(), one.copy(), one.copy(), np.zeros(1, np.bool_), one, one, one, one.copy(),
                      np.zeros(1), True, 0.1, np.full((1, 1), -1, i64), none, none, none, np.zeros((0, 1)),
