@@ -99,8 +99,8 @@ def backward_one_group(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, ch
     dropped, so the levels are contiguous), vectorised over the levels instead of the groups: each
     option of a (step, node) is one pass over the span of its live levels (a charge's where the
     station gains that many levels), and the live levels take the minimum, the others are left as
-    they are. The same sums and minima as `backward_layers` (only their order differs, and a minimum
-    of non-NaN floats is exact), so the same values bit for bit. Every loop indexes slices by its
+    they are. The same sums and minima as `backward_layers`, option by option in the same order, so
+    the same values bit for bit. Every loop indexes slices by its
     range variable: an index such as `P + l - cons[e]` would be checked for wrapping around, which
     keeps LLVM from vectorising the loop. The local search re-plans one destination group at a time."""
     N = V.shape[1]
