@@ -12,7 +12,7 @@ waiting car-steps of the longer one. Values are run in turn for each seed, so a 
 affects them alike.
 
 With `--walk-after K ...` the search also starts from the plan within capacity that the stronger
-price iterations' slices give after K of them (`waited.capacity_walk`, at WALK_CAP waited
+price iterations' slices give after K of them (`waited.capacity_walk`, at `--walk-cap` waited
 steps, from prices set from the selfish plan: the solver starts them from its ordinary iterations'
 instead); the table gives the seconds those K iterations took (not the last DP and the walk). That
 plan is dearer than the selfish one's first sweep, but the search from it ends cheaper
@@ -20,6 +20,7 @@ plan is dearer than the selfish one's first sweep, but the search from it ends c
 
     .venv/bin/python bench/search.py --networks irish --cars 1000 --seconds 4 --seeds 1 2 3 --wait-ahead 0 6
     .venv/bin/python bench/search.py --cars 1000 --seconds 3 --seeds 1 --wait-ahead 6 --walk-after 5 9 16
+    .venv/bin/python bench/search.py --cars 1000 --seconds 4 --seeds 1 2 --wait-ahead 6 --walk-after 6 12 --walk-cap 4
 """
 
 from __future__ import annotations
@@ -56,17 +57,17 @@ def search(eng: Engine, start: SimResult, seconds: float) -> SimResult:
     return evaluate(eng, out.rows, np.arange(eng.n_cars))
 
 
-def walk_start(eng: Engine, selfish: SimResult, iterations: int) -> tuple[SimResult, float]:
+def walk_start(eng: Engine, selfish: SimResult, iterations: int, cap: int = WALK_CAP) -> tuple[SimResult, float]:
     """The plan within capacity of the stronger price iterations' slices after `iterations` of them
     from prices set from the selfish plan (the solver starts them from its ordinary iterations'), at
     the prices of their best bound, priced, and the seconds the iterations took."""
     _init_prices_from(eng, selfish)
     started = time.perf_counter()
     strong_prices(eng, (eng.mu.copy(), eng.lam.copy()), started + 600.0, lambda: selfish.cost,
-                  cap=WALK_CAP, max_iterations=iterations)
+                  cap=cap, max_iterations=iterations)
     seconds = time.perf_counter() - started
-    with slice_stacks(eng, WALK_CAP) as stacks:  # at the prices of their best bound
-        eng.waited_values(WALK_CAP, into=stacks)
+    with slice_stacks(eng, cap) as stacks:  # at the prices of their best bound
+        eng.waited_values(cap, into=stacks)
         rows = capacity_walk(eng, stacks)
     return evaluate(eng, rows, np.arange(eng.n_cars)), seconds
 
@@ -81,6 +82,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="waited steps ahead the waiting price is taken at (0: the next wait's increment)")
     ap.add_argument("--walk-after", nargs="*", type=int, default=[],
                     help="also start from the stronger price iterations' plan after this many of them")
+    ap.add_argument("--walk-cap", type=int, default=WALK_CAP,
+                    help="waited steps of the stronger iterations behind the walk")
     args = ap.parse_args(argv)
     warm_up()
     print(f"| network | cars | seed | wait ahead | start | start cost | cost in {args.seconds / 2:g} s "
@@ -99,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
                     first = evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars))
                     starts = [("selfish", first)]
                     for k in args.walk_after:
-                        plan, took = walk_start(eng, first, k)
+                        plan, took = walk_start(eng, first, k, args.walk_cap)
                         starts.append((f"walk after {k} ({took:.1f} s)", plan))
                     for label, start in starts:
                         for ahead in args.wait_ahead:
