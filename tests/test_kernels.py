@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections import Counter
 
 import numpy as np
@@ -82,9 +83,14 @@ def test_kernel_matches_numpy_reference(data_dir, make, dtype) -> None:  # type:
     assert all(0 < m[: eng.H].sum() < after_first.sum() * blk.L1
                for m, blk in zip(reachable, eng.blocks, strict=True))
     assert any(np.isfinite(r[m]).sum() > 0 for r, m in zip(ref, reachable, strict=True))
-    for r, g, m in zip(ref, got, reachable, strict=True):
+    for r, g, m, blk in zip(ref, got, reachable, eng.blocks, strict=True):
         np.testing.assert_array_equal(r[m], g[m])
         assert (g[: eng.H][~m[: eng.H]] == -1.0).any()
+        # no state a car cannot be in is written, beside live ones either
+        assert (g[: eng.H, :, blk.P: blk.P + blk.L1][~blk.live] == -1.0).all()
+    if make is _one_group:  # some (step, node) has a level that is not live between two live ones
+        span = [np.flatnonzero(row) for row in eng.blocks[0].live.reshape(-1, eng.blocks[0].L1)]
+        assert any(lv.size and lv.size < lv[-1] - lv[0] + 1 for lv in span)
     # so the cars' values (the bound) and their walks (the plans) are the same: no pass and no walk
     # read a skipped state
     np.testing.assert_array_equal(eng.car_values(), ref_values)
@@ -247,3 +253,23 @@ def test_live_states_by_bits_and_by_level_agree(data_dir, make) -> None:  # type
         inside = eng.start_step[cs] < eng.H
         assert bits[eng.start_step[cs][inside], eng.start_node[cs][inside], eng.start_level[cs][inside]].all()
         assert not (bits & ~after_first[:, :, None]).any()
+
+
+def test_engines_leave_the_shared_network_arrays_as_made(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """Every engine on a discretisation shares its network arrays (`Discretisation.engine_network`):
+    passes, walks and the local search's batch engines write none of them."""
+    from solver_core.lagrange.core import _network_arrays
+    from solver_core.lagrange.improve import evaluate, improve, plan_rows
+
+    p = irish(120, seed=3)
+    disc = Discretisation(p)
+    setups, _ = split_cars(disc)
+    eng = Engine(disc, setups)
+    eng.backward()
+    plan = eng.simulate(capacity=True, record=True)
+    improve(eng, evaluate(eng, plan_rows(plan), np.arange(eng.n_cars)), time.perf_counter() + 1.0, by_station=True)
+    assert disc.engine_network and eng.st_row is disc.engine_network["st_row"]
+    fresh = _network_arrays(disc)
+    assert fresh.keys() == disc.engine_network.keys()
+    for name, arr in fresh.items():
+        np.testing.assert_array_equal(disc.engine_network[name], arr, err_msg=name)

@@ -221,7 +221,10 @@ class Engine:
         H = self.H
         if self.n_cars == 0:
             return np.full(self.N, H, dtype=np.int64)
-        reach = self.start_step[:, None] + self.disc.fewest_steps[self.start_node]
+        first = np.full(self.N, np.inf)  # per start node, its cars' first start step
+        np.minimum.at(first, self.start_node, self.start_step)
+        nodes = np.flatnonzero(first < np.inf)  # at most N rows, not one per car
+        reach = first[nodes, None] + self.disc.fewest_steps[nodes]
         return np.minimum(reach.min(axis=0), H).astype(np.int64)
 
     def _new_block(self, vehicle: Vehicle) -> Block:
@@ -397,7 +400,7 @@ class Engine:
         passes left, each at the time the last one took (its allocation included: the first touch of
         fresh memory can cost more than the pass), would end past it. `into`: the slices of an earlier
         call with the same `cap`, written over instead of filled anew (the states a pass skips are
-        unreachable from every car's start, so what they held before is never read).
+        unreachable from every car's start, so what they held before is never used).
         Slice s skips the first max(0, s - W) steps after each node's first step as well (W: the most
         steps any car of the block had waited at its start): a car waits at most once per step, so it
         cannot be in slice s sooner (exact: a state a car can be in reads only such states).

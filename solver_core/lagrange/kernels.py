@@ -7,6 +7,8 @@ same float operations in the same precision, so the tensors agree bit for bit th
 values and walks everywhere; `tests/test_kernels.py`), without the gathered temporaries of the numpy
 version, which computes every state: about 3.5x faster on the Irish network at 1000 cars (before the
 live states).
+`backward_one_group` is `backward_layers` for a block of one group (the local search's batches),
+vectorised over the levels instead of the groups, the same values bit for bit.
 `forward_walk` is `Engine._simulate_numpy` for one block, car by car instead of vectorised over cars
 (the same decisions in the same order, the same costs bit for bit); the local search's small engines
 spent most of their time in that one's per-step numpy overhead.
@@ -97,18 +99,21 @@ def backward_one_group(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, ch
                        lmin: int, P: int, L1: int, H: int) -> None:  # pragma: no cover - compiled
     """`backward_layers` for a block of one group, its tensors given as V[k, n, level] (the group axis
     dropped, so the levels are contiguous), vectorised over the levels instead of the groups: each
-    option of a (step, node) is one pass over the span of its live levels (a charge's where the
-    station gains that many levels), and the live levels take the minimum, the others are left as
-    they are. The same sums and minima as `backward_layers`, option by option in the same order, so
-    the same values bit for bit. Every loop indexes slices by its
-    range variable: an index such as `P + l - cons[e]` would be checked for wrapping around, which
-    keeps LLVM from vectorising the loop. The local search re-plans one destination group at a time."""
+    option of a (step, node) is one pass over the span of its live levels (a charge of d levels over
+    the whole span, taken where the station gains at least d), and the live levels take the minimum;
+    the others in the span are read but their results dropped (they keep their values). The same
+    sums and minima as `backward_layers`, option by option in the same order, so the same values bit
+    for bit. Every loop indexes slices by its range variable: an index such as `P + l - cons[e]` would
+    be checked for wrapping around, which keeps LLVM from vectorising the loop. The local search
+    re-plans one destination group at a time."""
     N = V.shape[1]
     Dmax = chc.shape[2] - 1
     best = np.empty((2, L1), dtype=V.dtype)
     p0 = pi[0]
     d0, a0 = dest[0], arr[0]
-    gains = gain.astype(V.dtype)  # compared in the values' width, so the charge loop vectorises
+    # gains and charge sizes compared in the values' width, so the charge loop vectorises
+    gains = gain.astype(V.dtype)
+    sizes = np.arange(Dmax + 1).astype(V.dtype)
     for k in range(H - 1, -1, -1):
         for n in range(N):
             if k < first_step[n]:
@@ -129,12 +134,12 @@ def backward_one_group(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, ch
             if s >= 0:
                 g_n = gains[n, lo:hi]
                 for d in range(1, Dmax + 1):
-                    c = chc[s, k, d]
+                    c, size = chc[s, k, d], sizes[d]
                     cur, nxt = best[r, lo:hi], best[1 - r, lo:hi]
                     src = V[k + 1, n, P + lo + d: P + hi + d]
                     for i in range(m):
                         y = np.minimum(cur[i], src[i] + c)
-                        nxt[i] = y if g_n[i] >= d else cur[i]
+                        nxt[i] = y if g_n[i] >= size else cur[i]
                     r = 1 - r
             for j in range(out_pad.shape[1]):
                 e = out_pad[n, j]
@@ -168,7 +173,8 @@ def live_states(start_step: np.ndarray, start_node: np.ndarray, start_level: np.
     """The states (k < H, n, l) that some car starting at (start_step, start_node, start_level) can be
     in: its start and, from a live state, every state `backward_layers` reads there (waiting, charging
     d <= min(Dmax, gain) levels at a station, driving an out-edge), so that a pass over the live states
-    alone reads no other (only the horizon's layer, and the level padding). A car's walk, from its start
+    alone uses no other (only the horizon's layer, and the level padding; `backward_one_group` reads
+    the non-live levels beside live ones and drops what it read there). A car's walk, from its start
     along such moves, stays in them. Up to 64 levels a node's live levels are one 64-bit word
     (`live_states_by_bits`: 0.04-0.14 ms against 0.3-1.4 ms state by state for an engine at Irish and
     Sioux Falls; the local search builds one for nearly every batch it re-plans)."""
