@@ -316,11 +316,11 @@ class Engine:
         return self.lam[self.ch_to_all] if self.st_ch.size else np.zeros((0, self.H))
 
     # ------------------------------------------------------------------ backward DP
-    def backward(self, *, reference: bool = False) -> None:
+    def backward(self, *, reference: bool = False, priced: np.ndarray | None = None) -> None:
         """Value tensors of every block under the current multipliers (`reference`: by the plain-numpy
-        pass, the compiled kernel's cross-check)."""
+        pass, the compiled kernel's cross-check; `priced`: `drive_costs(mu)` when the caller has them)."""
         f = self.dtype
-        dc = self.drive_costs(self.mu).astype(f)
+        dc = (self.drive_costs(self.mu) if priced is None else priced).astype(f)
         lam_ch = self.charge_prices()
         for b, blk in enumerate(self.blocks):
             self._backward_block(blk, self.pi[b].astype(f), dc, (blk.cc + lam_ch[:, :, None]).astype(f),
@@ -583,7 +583,8 @@ class Engine:
         return cost + self.w_wait * float(((self.w0 + r.W) ** 2 - self.w0**2).sum())
 
     def simulate(self, *, capacity: bool, record: bool = False, priority: np.ndarray | None = None,
-                 true_wait: bool = False, used: np.ndarray | None = None, reference: bool = False) -> SimResult:
+                 true_wait: bool = False, used: np.ndarray | None = None, reference: bool = False,
+                 priced: np.ndarray | None = None) -> SimResult:
         """Walk every car forward along its best response under the current V.
 
         With `capacity`, a station where more cars want to charge than it has plugs serves those who
@@ -593,7 +594,8 @@ class Engine:
         `used[s, k]` (station rows of `st_all`) are plugs taken by cars outside this engine.
         Without either, this is the exact best response to the current prices (the subgradient).
         An engine of one vehicle type walks in the compiled kernel (`kernels.forward_walk`), others
-        (and `reference`) in numpy; both give the same result.
+        (and `reference`) in numpy; both give the same result. `priced`: `drive_costs(mu)` when the
+        caller has them (the kernel's walk; the numpy one prices its own).
         """
         if reference or len(self.blocks) != 1:
             return self._simulate_numpy(capacity=capacity, record=record, priority=priority, true_wait=true_wait,
@@ -612,7 +614,8 @@ class Engine:
         nr = forward_walk(blk.V, blk.P, self.group_of, self.start_node.copy(), self.start_level.copy(),
                           self.start_step.copy(), done, self.dest, self.arr, self.w0, W,
                           np.asarray(self.pi[0], dtype=np.float64), true_wait, float(self.w_wait), self.out_pad,
-                          self.tau, self.head, blk.cons, self.drive_costs(self.mu), self.drive_costs(None),
+                          self.tau, self.head, blk.cons, self.drive_costs(self.mu) if priced is None else priced,
+                          self.drive_costs(None),
                           self.ch_row, blk.gain, blk.cc, self.charge_prices(), capacity,
                           np.arange(n) if priority is None else priority.astype(np.int64), cap_left, self.st_row,
                           blk.vctg, H, sep, dv, U, rows)
