@@ -182,7 +182,9 @@ def test_iterations_lift_the_bound_above_the_price_iterations(data_dir) -> None:
 
 def test_solver_states_the_stronger_bound_and_chooses_among_their_plans(data_dir) -> None:  # type: ignore[no-untyped-def]
     p = congested_sioux_falls()
-    s = scalable.solve_scalable(p, time_limit=6, target_gap=1e-4)
+    # a target it cannot meet (the bound's float32 margin keeps the gap above 0), so that the MIP runs:
+    # at 1e-4 the bound met it before the MIP in 1 solve of 4 (0.0091 %)
+    s = scalable.solve_scalable(p, time_limit=6, target_gap=0.0)
     # up to MIP_MAX_CARS cars, a MIP over the plans the iterations generated
     mip = next(n for n in s.notes if n.startswith("best choice of their"))
     chosen = float(mip.split(" plans: ")[1].split(" ")[0])
