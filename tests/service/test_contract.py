@@ -210,10 +210,15 @@ def _versions_streamed(leader: TestClient, reader: TestClient) -> list[int]:
         time.sleep(0.5)
         leader.post("/v1/rhc/tick")
 
-    threading.Thread(target=later, daemon=True).start()
+    ticker = threading.Thread(target=later, daemon=True)
+    ticker.start()
     with reader.stream("GET", "/v1/schedule/events", params={"max_events": 2}) as r:
         assert r.headers["content-type"].startswith("text/event-stream")
         text = "".join(r.iter_text())
+    # the tick's response read before the caller closes the client (its portal closed under the thread
+    # once: an unhandled ClosedResourceError in the thread, a warning in CI)
+    ticker.join(timeout=60)
+    assert not ticker.is_alive()
     return [json.loads(line[6:])["plan_version"] for line in text.splitlines() if line.startswith("data: ")]
 
 
