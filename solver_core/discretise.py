@@ -14,12 +14,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from solver_core.network import Network
 from solver_core.problem import Car, Position, Problem
 from solver_core.vehicle import Vehicle
+
+if TYPE_CHECKING:  # the engine's type only: lagrange.core imports this module
+    from solver_core.lagrange.core import NetworkArrays
 
 EPS = 1e-9
 
@@ -119,9 +123,9 @@ class Discretisation:
         self.cost_to_go_arcs: dict[Vehicle, tuple[np.ndarray, ...]] = {}
         #: per-vehicle arrays of the Lagrangian engine by (vehicle, dtype), filled by lagrange.core
         self.engine_arrays: dict[tuple[Vehicle, str], tuple[np.ndarray, list[np.ndarray], np.ndarray]] = {}
-        #: the network's arrays of the Lagrangian engine (edge order, station rows), by name, filled by
-        #: lagrange.core: every engine on this discretisation shares them (none writes to them)
-        self.engine_network: dict[str, np.ndarray] = {}
+        #: the network's arrays of the Lagrangian engine (edge order, station rows), made by
+        #: lagrange.core on first use: every engine on this discretisation shares them
+        self.engine_network: NetworkArrays | None = None
         self.cars = [self._setup(i, car) for i, car in enumerate(problem.cars)]
 
     def tables(self, vehicle: Vehicle) -> VehicleTables:

@@ -258,7 +258,7 @@ def test_live_states_by_bits_and_by_level_agree(data_dir, make) -> None:  # type
 def test_engines_leave_the_shared_network_arrays_as_made(data_dir) -> None:  # type: ignore[no-untyped-def]
     """Every engine on a discretisation shares its network arrays (`Discretisation.engine_network`):
     passes, walks and the local search's batch engines write none of them."""
-    from solver_core.lagrange.core import _network_arrays
+    from solver_core.lagrange.core import NetworkArrays
     from solver_core.lagrange.improve import evaluate, improve, plan_rows
 
     p = irish(120, seed=3)
@@ -268,8 +268,8 @@ def test_engines_leave_the_shared_network_arrays_as_made(data_dir) -> None:  # t
     eng.backward()
     plan = eng.simulate(capacity=True, record=True)
     improve(eng, evaluate(eng, plan_rows(plan), np.arange(eng.n_cars)), time.perf_counter() + 1.0, by_station=True)
-    assert disc.engine_network and eng.st_row is disc.engine_network["st_row"]
-    fresh = _network_arrays(disc)
-    assert fresh.keys() == disc.engine_network.keys()
-    for name, arr in fresh.items():
-        np.testing.assert_array_equal(disc.engine_network[name], arr, err_msg=name)
+    shared = disc.engine_network
+    assert shared is not None and eng.st_row is shared.st_row
+    fresh = NetworkArrays.of(disc)
+    for field in dataclasses.fields(NetworkArrays):
+        np.testing.assert_array_equal(getattr(shared, field.name), getattr(fresh, field.name), err_msg=field.name)

@@ -89,38 +89,61 @@ class SimResult:
     decisions: list[tuple[np.ndarray, ...]]  # (cars, k, kind, arg, node, level)
 
 
-def _network_arrays(disc: Discretisation) -> dict[str, np.ndarray]:
-    """The engine's arrays that depend on the network alone. Out-edges padded per node (`out_pad`,
-    -1 past a node's last), and an edge order for the min over out-edges without `reduceat`: nodes
-    sorted by out-degree (descending) as `out_nodes`; slot j lists the j-th out-edge of the first
-    `slot_count[j]` of them, and `perm` concatenates the slots, so each slot is a contiguous block of
-    edges whose tails are a prefix of `out_nodes`. Stations: every station node (`st_all`, chargers
-    `S_all`, row by node `st_row`) and the chargeable ones (`st_ch`, row by node `ch_row`, their rows
-    in `st_all`: `ch_to_all`); -1 where a node has none."""
-    N = len(disc.network.nodes)
-    out = [list(x) for x in disc.network.out_edges]
-    deg = np.array([len(x) for x in out], dtype=np.int64)
-    out_pad = np.full((N, max(int(deg.max(initial=0)), 1)), -1, dtype=np.int64)
-    for n, es in enumerate(out):
-        out_pad[n, : len(es)] = es
-    order = np.argsort(-deg, kind="stable")
-    out_nodes = order[deg[order] > 0]
-    slot_count = np.array([int((deg > j).sum()) for j in range(int(deg.max(initial=0)))], dtype=np.int64)
-    perm = np.array([out[n][j] for j, c in enumerate(slot_count.tolist()) for n in out_nodes[:c]], dtype=np.int64)
-    st_all = np.array(disc.station_nodes, dtype=np.int64)
-    S_all = disc.chargers[st_all].astype(np.int64) if st_all.size else np.zeros(0, np.int64)
-    st_row = np.full(N, -1, dtype=np.int64)
-    st_row[st_all] = np.arange(st_all.size)
-    st_ch = st_all[S_all > 0]
-    ch_row = np.full(N, -1, dtype=np.int64)
-    ch_row[st_ch] = np.arange(st_ch.size)
-    arrays = {"out_pad": out_pad, "out_nodes": out_nodes, "slot_count": slot_count, "perm": perm,
-              "slot_start": np.concatenate([[0], np.cumsum(slot_count)]).astype(np.int64),
-              "st_all": st_all, "S_all": S_all, "st_row": st_row, "st_ch": st_ch, "ch_row": ch_row,
-              "ch_to_all": st_row[st_ch]}
-    # shared by every engine on the discretisation, so never written to; not flagged read-only, which
-    # would make numba compile (and `kernels.warm_up` miss) another version of every kernel
-    return arrays
+@dataclass(frozen=True)
+class NetworkArrays:
+    """The engine's arrays that depend on the network alone, made once per discretisation
+    (`network_arrays`) and shared by every engine on it, so never written to (not flagged read-only:
+    numba would compile, and `kernels.warm_up` miss, another version of every kernel).
+    Out-edges padded per node (`out_pad`, -1 past a node's last), and an edge order for the min over
+    out-edges without `reduceat`: nodes sorted by out-degree (descending) as `out_nodes`; slot j lists
+    the j-th out-edge of the first `slot_count[j]` of them, and `perm` concatenates the slots, so each
+    slot is a contiguous block of edges whose tails are a prefix of `out_nodes`. Stations: every
+    station node (`st_all`, chargers `S_all`, row by node `st_row`) and the chargeable ones (`st_ch`,
+    row by node `ch_row`, their rows in `st_all`: `ch_to_all`); -1 where a node has none."""
+
+    out_pad: np.ndarray
+    out_nodes: np.ndarray
+    slot_count: tuple[int, ...]
+    perm: np.ndarray
+    slot_start: np.ndarray
+    st_all: np.ndarray
+    S_all: np.ndarray
+    st_row: np.ndarray
+    st_ch: np.ndarray
+    ch_row: np.ndarray
+    ch_to_all: np.ndarray
+
+    @classmethod
+    def of(cls, disc: Discretisation) -> NetworkArrays:
+        """Made from the discretisation's network and stations."""
+        N = len(disc.network.nodes)
+        out = [list(x) for x in disc.network.out_edges]
+        deg = np.array([len(x) for x in out], dtype=np.int64)
+        out_pad = np.full((N, max(int(deg.max(initial=0)), 1)), -1, dtype=np.int64)
+        for n, es in enumerate(out):
+            out_pad[n, : len(es)] = es
+        order = np.argsort(-deg, kind="stable")
+        out_nodes = order[deg[order] > 0]
+        slot_count = tuple(int((deg > j).sum()) for j in range(int(deg.max(initial=0))))
+        perm = np.array([out[n][j] for j, c in enumerate(slot_count) for n in out_nodes[:c]], dtype=np.int64)
+        st_all = np.array(disc.station_nodes, dtype=np.int64)
+        S_all = disc.chargers[st_all].astype(np.int64) if st_all.size else np.zeros(0, np.int64)
+        st_row = np.full(N, -1, dtype=np.int64)
+        st_row[st_all] = np.arange(st_all.size)
+        st_ch = st_all[S_all > 0]
+        ch_row = np.full(N, -1, dtype=np.int64)
+        ch_row[st_ch] = np.arange(st_ch.size)
+        return cls(out_pad=out_pad, out_nodes=out_nodes, slot_count=slot_count, perm=perm,
+                   slot_start=np.concatenate([[0], np.cumsum(slot_count)]).astype(np.int64),
+                   st_all=st_all, S_all=S_all, st_row=st_row, st_ch=st_ch, ch_row=ch_row, ch_to_all=st_row[st_ch])
+
+
+def network_arrays(disc: Discretisation) -> NetworkArrays:
+    """The discretisation's `NetworkArrays`, made on first use (the local search makes an engine per
+    batch it re-plans)."""
+    if disc.engine_network is None:
+        disc.engine_network = NetworkArrays.of(disc)
+    return disc.engine_network
 
 
 class Engine:
@@ -150,19 +173,17 @@ class Engine:
         self.tau = disc.edge_steps.astype(np.int64)
         self.head = disc.edge_head
         self.tail = disc.edge_tail
-        if not disc.engine_network:  # the local search makes an engine per batch: made once
-            disc.engine_network.update(_network_arrays(disc))
-        arrays = disc.engine_network
-        self.out_pad = arrays["out_pad"]
-        # edge order for the min over out-edges (`_network_arrays`)
-        self.out_nodes, self.perm, self.slot_start = arrays["out_nodes"], arrays["perm"], arrays["slot_start"]
-        self.slot_count = [int(c) for c in arrays["slot_count"]]
+        arrays = network_arrays(disc)
+        self.out_pad = arrays.out_pad
+        # edge order for the min over out-edges (`NetworkArrays`)
+        self.out_nodes, self.perm, self.slot_start = arrays.out_nodes, arrays.perm, arrays.slot_start
+        self.slot_count = arrays.slot_count
         # stations: all station nodes (cost term) and the chargeable ones (charge arcs)
-        self.st_all, self.S_all = arrays["st_all"], arrays["S_all"]
-        self.st_row = arrays["st_row"]  # node -> row in st_all
-        self.st_ch = arrays["st_ch"]
-        self.ch_row = arrays["ch_row"]  # node -> row in st_ch
-        self.ch_to_all = arrays["ch_to_all"]
+        self.st_all, self.S_all = arrays.st_all, arrays.S_all
+        self.st_row = arrays.st_row  # node -> row in st_all
+        self.st_ch = arrays.st_ch
+        self.ch_row = arrays.ch_row  # node -> row in st_ch
+        self.ch_to_all = arrays.ch_to_all
         # cars
         n_cars = len(setups)
         self.n_cars = n_cars

@@ -156,11 +156,11 @@ def backward_one_group(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, ch
             cur = best[r, lo:hi]
             out = V[k, n, P + lo: P + hi]
             alive = live[k, n, lo:hi]
-            top = 0 if n != d0 else max(0, a0 - lo)  # from here on the destination's levels (value 0)
+            top = m if n != d0 else max(0, a0 - lo)  # from here on the destination's levels (value 0)
             floor = max(0, lmin - lo)  # below it INF
             for i in range(m):
                 x = cur[i]
-                if n == d0 and i >= top:
+                if i >= top:
                     x = 0.0
                 if i < floor:
                     x = np.inf
