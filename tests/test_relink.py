@@ -165,13 +165,17 @@ def test_a_target_met_while_the_second_plan_is_searched_ends_the_search_without_
 
 
 @pytest.mark.skipif(not can_fork(), reason="relinking runs with the search in a forked child")
-def test_a_warm_solve_relinks(data_dir) -> None:  # type: ignore[no-untyped-def]
+def test_a_warm_solve_relinks(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """On a warm start the solve hands the search child the capacity walk at the previous prices
     and says what relinking did; the schedule is valid (cold solves do not relink)."""
     import dataclasses
 
     from solver_core.rhc import advance
     from solver_core.scenarios import irish
+
+    # the walk comes from the stronger iterations' slices: on a loaded machine 8 of them did not fit
+    # the window (about 0.75 s each with both cores busy elsewhere) and nothing was walked
+    monkeypatch.setattr(scalable, "STRONG_MIN_ITERATIONS", 1)
 
     p0 = irish(300, seed=3)
     s0, ws = scalable.solve_scalable_state(p0, time_limit=4, target_gap=1e-4)
