@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from solver_core.discretise import Discretisation
+from solver_core.lagrange import core
 from solver_core.lagrange.core import Engine
 from solver_core.problem import Problem
 from solver_core.rhc import advance
@@ -58,14 +59,21 @@ def _one_group(data_dir) -> Problem:  # type: ignore[no-untyped-def]
     return dataclasses.replace(p, cars=tuple(c for c in p.cars if c.destination == dests.most_common(1)[0][0]))
 
 
+@pytest.mark.parametrize("slabs", [True, False], ids=["slabs", "levels"])
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 @pytest.mark.parametrize("make", [lambda d: irish(60, seed=4, vehicles=VEHICLE_MIX), _mid_run, _one_group],
                          ids=["irish-mix", "sioux-mid-run", "irish-one-group"])
-def test_kernel_matches_numpy_reference(data_dir, make, dtype) -> None:  # type: ignore[no-untyped-def]
+def test_kernel_matches_numpy_reference(data_dir, make, dtype, slabs, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    if make is _one_group and not slabs:
+        pytest.skip("one group has a kernel of its own either way")
     p = make(data_dir)
     eng = _engine(p, dtype, seed=1)
     if make is _one_group:  # the kernel for one group runs, with cars at several start levels
         assert [blk.V.shape[3] for blk in eng.blocks] == [1] and np.unique(eng.start_level).size > 1
+    elif slabs:  # blocks of a few groups take the pass over slabs of levels x groups (`backward_slabs`)
+        assert all(1 < blk.G <= core.SLAB_MAX_GROUPS for blk in eng.blocks)
+    else:  # the pass level by level (`backward_layers`), which blocks of more groups take
+        monkeypatch.setattr(core, "SLAB_MAX_GROUPS", 0)
     eng.backward(reference=True)
     ref = _tensors(eng)
     ref_values = eng.car_values()

@@ -27,7 +27,13 @@ import numpy as np
 
 from solver_core.costtogo import cost_to_go
 from solver_core.discretise import CarSetup, Discretisation, VehicleTables
-from solver_core.lagrange.kernels import backward_layers, backward_one_group, forward_walk, live_states
+from solver_core.lagrange.kernels import (
+    backward_layers,
+    backward_one_group,
+    backward_slabs,
+    forward_walk,
+    live_states,
+)
 from solver_core.lagrange.memory import fresh_memory
 from solver_core.vehicle import Vehicle
 
@@ -39,6 +45,10 @@ INF = np.inf
 #: 24 -> 32); 1000 Irish cars have 59 -> 64 groups either way (12.0 against 15.7 ms on an AVX-512
 #: Xeon). Blocks of 8-15 groups, padded to 16, were not timed.
 PAD_FROM = 8
+#: Blocks of 2 to this many groups take the pass over slabs of levels x groups (`kernels.backward_slabs`):
+#: a pass over the live states of the Irish network at 1000 cars with 8 / 16 / 32 / 64 groups took
+#: 5.3 / 7.7 / 11.3 / 15.2 ms there against 10.3 / 12.9 / 13.9 / 11.7 ms level by level.
+SLAB_MAX_GROUPS = 16
 GROUP_LANES = 16
 #: relative rounding of a value read from float32 value tensors (at most 2H roundings of 6e-8 each
 #: along a path); a lower bound computed from them is lowered by this fraction.
@@ -71,6 +81,7 @@ class Block:
     arr: np.ndarray = field(repr=False, default=None)  # (G,) arrival level per group
     real: int = 0  # groups with cars: the first `real`; the rest pad G to whole vector lanes
     live: np.ndarray = field(repr=False, default=None)  # (H, N, L1) states its cars can be in (`live_states`)
+    slab: tuple[np.ndarray, np.ndarray] | None = field(repr=False, default=None)  # `Engine._slab_tables`
 
     @property
     def G(self) -> int:
@@ -362,13 +373,36 @@ class Engine:
         if reference:
             self._backward_block_numpy(blk, V, pi, dc[self.perm], chc, after_wait)
             return
-        if V.shape[3] == 1:  # the level axis contiguous, so the one-group kernel's loops vectorise
+        G = V.shape[3]
+        if 1 < G <= SLAB_MAX_GROUPS and V.flags.c_contiguous and after_wait.flags.c_contiguous:
+            # few groups: each option over a slab of levels x groups (the flat views are V's own memory)
+            gain_rep, at_dest = self._slab_tables(blk, V.dtype)
+            flat = (V.shape[0], V.shape[1], V.shape[2] * G)
+            backward_slabs(V.reshape(flat), after_wait.reshape(flat), np.tile(pi, blk.L1), chc, self.ch_row, gain_rep,
+                           self.out_pad, self.tau, self.head, blk.cons, dc, at_dest,
+                           self.first_step if first_step is None else first_step, blk.live, blk.lmin, blk.P, blk.L1,
+                           self.H, G)
+            return
+        if G == 1:  # the level axis contiguous, so the one-group kernel's loops vectorise
             kernel, V, after_wait = backward_one_group, V[..., 0], after_wait[..., 0]
         else:
             kernel = backward_layers
         kernel(V, after_wait, pi, chc, self.ch_row, blk.gain, self.out_pad, self.tau, self.head, blk.cons,
                dc, blk.dest, blk.arr, self.first_step if first_step is None else first_step, blk.live,
                blk.lmin, blk.P, blk.L1, self.H)
+
+    def _slab_tables(self, blk: Block, dtype: np.dtype) -> tuple[np.ndarray, np.ndarray]:
+        """`kernels.backward_slabs`' per-element tables of block `blk`: the station's gain at each
+        level repeated for every group (in `dtype`, so its test vectorises with the values), and whether
+        each group's trip ends at (node, level); made on first use."""
+        if blk.slab is None or blk.slab[0].dtype != dtype:
+            G, L1 = blk.G, blk.L1
+            gain_rep = np.repeat(blk.gain.astype(dtype), G, axis=1)
+            at_dest = np.zeros((self.N, L1, G), dtype=np.bool_)
+            for g, (d, a) in enumerate(zip(blk.dest.tolist(), blk.arr.tolist(), strict=True)):
+                at_dest[d, a:, g] = True
+            blk.slab = (gain_rep, at_dest.reshape(self.N, L1 * G))
+        return blk.slab
 
     def _backward_block_numpy(self, blk: Block, V: np.ndarray, pi: np.ndarray, dc: np.ndarray, chc: np.ndarray,
                               after_wait: np.ndarray) -> None:

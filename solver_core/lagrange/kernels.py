@@ -8,7 +8,8 @@ values and walks everywhere; `tests/test_kernels.py`), without the gathered temp
 version, which computes every state: about 3.5x faster on the Irish network at 1000 cars (before the
 live states).
 `backward_one_group` is `backward_layers` for a block of one group (the local search's batches),
-vectorised over the levels instead of the groups, the same values bit for bit.
+vectorised over the levels instead of the groups, and `backward_slabs` for a block of a few groups
+(the search's station batches), vectorised over levels x groups; the same values bit for bit.
 `forward_walk` is `Engine._simulate_numpy` for one block, car by car instead of vectorised over cars
 (the same decisions in the same order, the same costs bit for bit); the local search's small engines
 spent most of their time in that one's per-step numpy overhead.
@@ -513,3 +514,77 @@ def warm_up() -> None:
     for live in (live_states_by_bits, live_states_by_level):
         live(one, one, one, np.full(1, -1, i64), np.zeros((1, 1), i64), 0, np.full((1, 1), -1, i64), none, none, none,
              1, 1, 1)
+
+
+@njit(cache=True, nogil=True, fastmath={"nnan"})
+def backward_slabs(V: np.ndarray, after_wait: np.ndarray, pi_rep: np.ndarray, chc: np.ndarray, ch_row: np.ndarray,
+                   gain_rep: np.ndarray, out_pad: np.ndarray, tau: np.ndarray, head: np.ndarray, cons: np.ndarray,
+                   dc: np.ndarray, at_dest: np.ndarray, first_step: np.ndarray, live: np.ndarray, lmin: int,
+                   P: int, L1: int, H: int, G: int) -> None:  # pragma: no cover - compiled
+    """`backward_layers` for a block of a few groups, each option of a (step, node) taken over its
+    whole slab of live levels x groups at once: V and `after_wait` given as V[k, n, level * G + g] (a
+    level's groups contiguous, so a span of levels is one contiguous run), `pi_rep` the waiting prices
+    repeated for every level, `gain_rep[n, l * G + g]` the station's gain at level l (in V's dtype),
+    `at_dest[n, l * G + g]` whether group g's trip ends at (n, l). A charge of d levels is taken over
+    the whole span, where the station gains at least d; the live levels take the minimum, the others
+    in the span are read but left as they are. With few groups `backward_layers` spends its time on
+    each option's setup, level by level (a pass over 8 groups of the Irish network costs half of one
+    over 64); here that setup is once per (step, node). The same sums and minima as
+    `backward_layers`, option by option in the same order, so the same values bit for bit."""
+    N = V.shape[1]
+    Dmax = chc.shape[2] - 1
+    best = np.empty((2, L1 * G), dtype=V.dtype)
+    sizes = np.arange(Dmax + 1).astype(gain_rep.dtype)
+    for k in range(H - 1, -1, -1):
+        for n in range(N):
+            if k < first_step[n]:
+                continue
+            lo, hi = L1, 0  # the live levels lie in lo..hi-1
+            for l in range(L1):
+                if live[k, n, l]:
+                    lo, hi = min(lo, l), l + 1
+            if lo >= hi:
+                continue
+            a, b = (P + lo) * G, (P + hi) * G
+            m = b - a
+            cur = best[0, :m]
+            src = after_wait[k + 1, n, a:b]
+            p = pi_rep[:m]
+            for i in range(m):
+                cur[i] = src[i] + p[i]
+            r = 0
+            s = ch_row[n]
+            if s >= 0:
+                g_n = gain_rep[n, lo * G: hi * G]
+                for d in range(1, Dmax + 1):
+                    c, size = chc[s, k, d], sizes[d]
+                    cur, nxt = best[r, :m], best[1 - r, :m]
+                    src = V[k + 1, n, a + d * G: b + d * G]
+                    for i in range(m):
+                        y = np.minimum(cur[i], src[i] + c)
+                        nxt[i] = y if g_n[i] >= size else cur[i]
+                    r = 1 - r
+            for j in range(out_pad.shape[1]):
+                e = out_pad[n, j]
+                if e < 0:
+                    break
+                t = min(k + tau[e], H)
+                shift = cons[e] * G
+                c = dc[e, k]
+                cur, nxt = best[r, :m], best[1 - r, :m]
+                src = V[t, head[e], a - shift: b - shift]
+                for i in range(m):
+                    nxt[i] = np.minimum(cur[i], src[i] + c)
+                r = 1 - r
+            for l in range(lo, hi):
+                if not live[k, n, l]:
+                    continue
+                out = V[k, n, (P + l) * G: (P + l + 1) * G]
+                if l < lmin:
+                    for g in range(G):
+                        out[g] = np.inf
+                    continue
+                cur = best[r, (l - lo) * G: (l - lo + 1) * G]
+                ends = at_dest[n, l * G: (l + 1) * G]
+                for g in range(G):
+                    out[g] = 0.0 if ends[g] else cur[g]
