@@ -281,3 +281,35 @@ def test_engines_leave_the_shared_network_arrays_as_made(data_dir) -> None:  # t
     fresh = NetworkArrays.of(disc)
     for field in dataclasses.fields(NetworkArrays):
         np.testing.assert_array_equal(getattr(shared, field.name), getattr(fresh, field.name), err_msg=field.name)
+
+
+@pytest.mark.parametrize("make", [lambda d: irish(200, seed=3), _mid_run], ids=["irish", "sioux-mid-run"])
+def test_compiled_evaluation_matches_numpy(data_dir, make) -> None:  # type: ignore[no-untyped-def]
+    """`improve.evaluate` by the compiled kernel and by numpy: the same costs and counts bit for bit,
+    for the whole plan and for batches of its cars (the local search's own and new parts)."""
+    from solver_core.lagrange.improve import evaluate, plan_rows
+
+    p = make(data_dir)
+    disc = Discretisation(p)
+    setups, _ = split_cars(disc)
+    eng = Engine(disc, setups)
+    assert len(eng.blocks) == 1
+    eng.backward()
+    plan = plan_rows(eng.simulate(capacity=True, record=True))
+    kinds = set(plan[:, 2].tolist())
+    assert {0, 1, 2} <= kinds  # drives, charges and waits to price
+    rng = np.random.default_rng(0)
+    batches = [np.arange(eng.n_cars)] + [np.sort(rng.choice(eng.n_cars, size=8, replace=False)) for _ in range(20)]
+    if make is _mid_run:  # cars on an edge at the start (their entry booked)
+        assert (eng.entry_edge >= 0).any()
+    # and one whose edge outlasts the horizon (its terminal value paid at its start)
+    eng.entry_edge[batches[1][0]], eng.entry_steps[batches[1][0]] = 0, eng.H + 2
+    if make is not _mid_run:  # drives past the horizon (their terminal value paid), and ends there
+        assert (plan[:, 1] + eng.tau[plan[:, 3]] > eng.H)[plan[:, 2] == 0].any() and (plan[:, 2] == 4).any()
+    for cars in batches:
+        rows = plan[np.isin(plan[:, 0], cars)]
+        got, ref = evaluate(eng, rows, cars), evaluate(eng, rows, cars, reference=True)
+        for name in ("sep", "v", "U", "W"):
+            a, b = getattr(got, name), getattr(ref, name)
+            assert a.dtype == b.dtype and np.array_equal(a, b), name
+        assert got.cost == ref.cost

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from solver_core.lagrange.core import INF, K_CHARGE, K_DRIVE, K_END, K_WAIT, Engine, SimResult
+from solver_core.lagrange.kernels import evaluate_rows
 
 
 def plan_rows(sim: SimResult) -> np.ndarray:
@@ -26,9 +27,23 @@ def plan_rows(sim: SimResult) -> np.ndarray:
     return np.stack([np.concatenate([d[i] for d in sim.decisions]) for i in range(6)], axis=1).astype(np.int64)
 
 
-def evaluate(eng: Engine, rows: np.ndarray, cars: np.ndarray) -> SimResult:
+def evaluate(eng: Engine, rows: np.ndarray, cars: np.ndarray, *, reference: bool = False,
+             priced: bool = True) -> SimResult:
     """Separable cost, edge and station counts, and waiting of `cars` under the decision `rows` (theirs
-    only); `cost` is the aggregate objective when `cars` are all the cars."""
+    only); `cost` is the aggregate objective when `cars` are all the cars (NaN without `priced`: for a
+    batch's part, which only `combined` prices, 45 us a call at 2000 cars). An engine of one vehicle
+    type is evaluated by the compiled `kernels.evaluate_rows` (`reference`: by numpy, its cross-check;
+    the same values bit for bit)."""
+    if not reference and len(eng.blocks) == 1:
+        blk = eng.blocks[0]
+        sep, v, U, W = evaluate_rows(rows, cars, eng.n_cars, eng.H, eng.tau, eng.head, eng.drive_costs(None),
+                                     blk.cons, blk.vctg, eng.group_of, blk.cc, eng.ch_row, eng.st_row,
+                                     eng.st_all.size, eng.entry_edge, eng.entry_steps, eng.start_node,
+                                     eng.start_level, float(eng.vot), float(eng.du))
+        res = SimResult(sep=sep, v=v.astype(float), U=U, W=W, cost=np.nan, decisions=[tuple(rows.T.copy())])
+        if priced:
+            res.cost = eng.aggregate_cost(res)
+        return res
     H, n = eng.H, eng.n_cars
     car, k, kind, arg, node, level = rows.T
     sep = np.zeros(n)
@@ -56,8 +71,9 @@ def evaluate(eng: Engine, rows: np.ndarray, cars: np.ndarray) -> SimResult:
     np.add.at(sep, car[end], eng.terminal_values(car[end], node[end], level[end]))
     W = np.bincount(car[kind == K_WAIT], minlength=n).astype(np.int64)
     v = np.cumsum(dv, axis=1)[:, :H]
-    res = SimResult(sep=sep, v=v, U=U, W=W, cost=0.0, decisions=[tuple(rows.T.copy())])
-    res.cost = eng.aggregate_cost(res)
+    res = SimResult(sep=sep, v=v, U=U, W=W, cost=np.nan, decisions=[tuple(rows.T.copy())])
+    if priced:
+        res.cost = eng.aggregate_cost(res)
     return res
 
 
@@ -204,6 +220,7 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
         engines = {}
     accepted = 0
     clock = StepClock() if clock is None else clock
+    chosen = np.zeros(eng.n_cars, dtype=bool)  # the cars of the group being re-planned
     # value tensors of the groups' engines kept between sweeps and calls
     kept_bytes = sum(sub.tensor_bytes for sub in engines.values())
     for _ in range(max_sweeps):
@@ -216,11 +233,13 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
             fresh = sub is None
             if sub is None:
                 sub = Engine(eng.disc, [eng.setups[c] for c in grp.cars])
-            mine = np.isin(rows[:, 0], grp.cars)
-            own = evaluate(eng, rows[mine], grp.cars)
+            chosen[grp.cars] = True
+            mine = chosen[rows[:, 0]]  # a lookup per row, not np.isin's sort (0.035 against 0.11 ms)
+            chosen[grp.cars] = False
+            own = evaluate(eng, rows[mine], grp.cars, priced=False)
             others = others_of(cur, own)
             new_rows = _replan(eng, sub, grp.cars, others, _wait_price(eng, eng.w0[grp.cars] + own.W[grp.cars]))
-            cand = combined(eng, others, evaluate(eng, new_rows, grp.cars))
+            cand = combined(eng, others, evaluate(eng, new_rows, grp.cars, priced=False))
             if cand.cost < cur.cost - 1e-9 * max(1.0, abs(cur.cost)):
                 rows = np.concatenate([rows[~mine], new_rows])
                 cand.decisions = [tuple(rows.T.copy())]

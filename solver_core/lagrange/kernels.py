@@ -588,3 +588,61 @@ def backward_slabs(V: np.ndarray, after_wait: np.ndarray, pi_rep: np.ndarray, ch
                 ends = at_dest[n, l * G: (l + 1) * G]
                 for g in range(G):
                     out[g] = 0.0 if ends[g] else cur[g]
+
+
+@njit(cache=True, nogil=True)
+def evaluate_rows(rows: np.ndarray, cars: np.ndarray, n: int, H: int, tau: np.ndarray, head: np.ndarray,
+                  dc0: np.ndarray, cons: np.ndarray, vctg: np.ndarray, group: np.ndarray, cc: np.ndarray,
+                  ch_row: np.ndarray, st_row: np.ndarray, n_st: int, entry_edge: np.ndarray,
+                  entry_steps: np.ndarray, start_node: np.ndarray, start_level: np.ndarray, vot: float,
+                  du: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
+    """`improve.evaluate`'s counts and separable costs for an engine of one vehicle type: per car the
+    separable cost (entries, drives, drives past the horizon at their terminal value, charges, ends),
+    per (edge, step) the cars on it, per (station row, step) the cars charging, per car its waits.
+    Each car's cost takes its terms in the order the numpy version adds them (the entries, then
+    every drive, every drive's terminal, every charge, every end, each in row order), so the same
+    sums bit for bit; the counts are whole numbers. Not compiled with fastmath: the sums' order is
+    the point. For the local search's batches, whose numpy evaluation was a dozen small numpy calls
+    (0.27 ms for 8 cars at 2000 Sioux Falls cars, a fifth of the search)."""
+    E = tau.size
+    sep = np.zeros(n)
+    v = np.zeros((E, H), dtype=np.int64)
+    U = np.zeros((n_st, H), dtype=np.int64)
+    W = np.zeros(n, dtype=np.int64)
+    for c in cars:
+        e = entry_edge[c]
+        if e < 0:
+            continue
+        es = entry_steps[c]
+        inside = min(es, H)
+        sep[c] += vot * inside + du * (es - inside)
+        for t in range(inside):
+            v[e, t] += 1
+    for c in cars:
+        if entry_edge[c] >= 0 and entry_steps[c] > H:
+            sep[c] += vctg[start_node[c], start_level[c], group[c]]
+    m = rows.shape[0]
+    for i in range(m):
+        if rows[i, 2] == _DRIVE:
+            c, k, e = rows[i, 0], rows[i, 1], rows[i, 3]
+            sep[c] += dc0[e, k]
+            for t in range(k, min(k + tau[e], H)):
+                v[e, t] += 1
+    for i in range(m):
+        if rows[i, 2] == _DRIVE:
+            c, k, e = rows[i, 0], rows[i, 1], rows[i, 3]
+            if k + tau[e] > H:
+                sep[c] += vctg[head[e], rows[i, 5] - cons[e], group[c]]
+    for i in range(m):
+        kind = rows[i, 2]
+        if kind == _CHARGE:
+            c, k, nn = rows[i, 0], rows[i, 1], rows[i, 4]
+            sep[c] += cc[ch_row[nn], k, rows[i, 3]]
+            U[st_row[nn], k] += 1
+        elif kind == _WAIT:
+            W[rows[i, 0]] += 1
+    for i in range(m):
+        if rows[i, 2] == _END:
+            c = rows[i, 0]
+            sep[c] += vctg[rows[i, 4], rows[i, 5], group[c]]
+    return sep, v, U, W
