@@ -211,6 +211,11 @@ def test_priced_drive_costs_sum_mu_over_each_arcs_steps(data_dir) -> None:  # ty
         for k in range(eng.H):
             want[e, k] += mu[e, k: min(k + int(eng.tau[e]), eng.H)].sum()
     np.testing.assert_allclose(priced, want, rtol=1e-12, atol=1e-9)
+    # the compiled sums are numpy's cumulative sum, gathered at each arc's end, bit for bit
+    ends = np.minimum(np.arange(eng.H)[None, :] + eng.tau[:, None], eng.H)
+    cs = np.zeros((eng.E, eng.H + 1))
+    np.cumsum(mu, axis=1, out=cs[:, 1:])
+    assert np.array_equal(priced, base + np.take_along_axis(cs, ends, axis=1) - cs[:, : eng.H])
     assert np.array_equal(eng.drive_costs(None), base)
     assert (eng.tau > 1).any() and not np.array_equal(priced, base)
 

@@ -33,6 +33,7 @@ from solver_core.lagrange.kernels import (
     backward_slabs,
     forward_walk,
     live_states,
+    priced_drive_costs,
 )
 from solver_core.lagrange.memory import fresh_memory
 from solver_core.vehicle import Vehicle
@@ -331,12 +332,9 @@ class Engine:
     def _drive_costs(self, mu: np.ndarray) -> np.ndarray:
         """`drive_costs` priced by `mu` (a new array): the unpriced part once per engine, mu summed over
         each arc's steps inside the horizon by a cumulative sum (the local search prices its small
-        engines anew for every group it re-plans)."""
-        H = self.H
+        engines anew for every group it re-plans; `kernels.priced_drive_costs`)."""
         base, ends = self._unpriced_drive_costs()
-        cs = np.zeros((self.E, H + 1))
-        np.cumsum(mu, axis=1, out=cs[:, 1:])
-        return base + np.take_along_axis(cs, ends, axis=1) - cs[:, :H]
+        return priced_drive_costs(np.ascontiguousarray(mu, dtype=np.float64), base, ends)
 
     @property
     def tensor_bytes(self) -> int:
@@ -639,7 +637,7 @@ class Engine:
 
     def simulate(self, *, capacity: bool, record: bool = False, priority: np.ndarray | None = None,
                  true_wait: bool = False, used: np.ndarray | None = None, reference: bool = False,
-                 priced: np.ndarray | None = None) -> SimResult:
+                 priced: np.ndarray | None = None, cost: bool = True) -> SimResult:
         """Walk every car forward along its best response under the current V.
 
         With `capacity`, a station where more cars want to charge than it has plugs serves those who
@@ -650,7 +648,8 @@ class Engine:
         Without either, this is the exact best response to the current prices (the subgradient).
         An engine of one vehicle type walks in the compiled kernel (`kernels.forward_walk`), others
         (and `reference`) in numpy; both give the same result. `priced`: `drive_costs(mu)` when the
-        caller has them (the kernel's walk; the numpy one prices its own).
+        caller has them (the kernel's walk; the numpy one prices its own). Without `cost` the
+        kernel's walk leaves the aggregate cost NaN (a caller that prices the plan itself).
         """
         if reference or len(self.blocks) != 1:
             return self._simulate_numpy(capacity=capacity, record=record, priority=priority, true_wait=true_wait,
@@ -674,9 +673,10 @@ class Engine:
                           self.ch_row, blk.gain, blk.cc, self.charge_prices(), capacity,
                           np.arange(n) if priority is None else priority.astype(np.int64), cap_left, self.st_row,
                           blk.vctg, H, sep, dv, U, rows)
-        res = SimResult(sep=sep, v=np.cumsum(dv, axis=1)[:, :H], U=U, W=W, cost=0.0,
+        res = SimResult(sep=sep, v=np.cumsum(dv, axis=1)[:, :H], U=U, W=W, cost=np.nan,
                         decisions=[tuple(rows[:nr].T.copy())] if record and nr else [])
-        res.cost = self.aggregate_cost(res)
+        if cost:
+            res.cost = self.aggregate_cost(res)
         return res
 
     def _simulate_numpy(self, *, capacity: bool, record: bool = False, priority: np.ndarray | None = None,

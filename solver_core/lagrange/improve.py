@@ -196,7 +196,7 @@ def _replan(eng: Engine, sub: Engine, cars: np.ndarray, others: SimResult, wait_
         p[:] = wait_price
     priced = sub.drive_costs(sub.mu)  # once for the pass and the walk (0.2 ms each time at Irish)
     sub.backward(priced=priced)
-    res = sub.simulate(capacity=True, record=True, true_wait=True, used=others.U, priced=priced)
+    res = sub.simulate(capacity=True, record=True, true_wait=True, used=others.U, priced=priced, cost=False)
     rows = plan_rows(res)
     rows[:, 0] = cars[rows[:, 0]]
     return rows

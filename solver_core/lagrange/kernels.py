@@ -646,3 +646,22 @@ def evaluate_rows(rows: np.ndarray, cars: np.ndarray, n: int, H: int, tau: np.nd
             c = rows[i, 0]
             sep[c] += vctg[rows[i, 4], rows[i, 5], group[c]]
     return sep, v, U, W
+
+
+@njit(cache=True, nogil=True)
+def priced_drive_costs(mu: np.ndarray, base: np.ndarray, ends: np.ndarray) -> np.ndarray:  # pragma: no cover
+    """`Engine.drive_costs(mu)`: per (edge, step k) the unpriced cost `base` plus mu summed over the
+    arc's steps k..ends-1, by each edge's running sum as numpy's cumulative sum takes it, and the
+    same two operations after it (base + sum to the end, less the sum to k), so the same values bit
+    for bit; one call instead of four numpy ones for each batch the local search re-plans. Not
+    compiled with fastmath: the sums' order is the point."""
+    E, H = mu.shape
+    out = np.empty((E, H))
+    cs = np.empty(H + 1)
+    for e in range(E):
+        cs[0] = 0.0
+        for j in range(H):
+            cs[j + 1] = cs[j] + mu[e, j]
+        for k in range(H):
+            out[e, k] = (base[e, k] + cs[ends[e, k]]) - cs[k]
+    return out
