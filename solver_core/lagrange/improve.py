@@ -242,7 +242,7 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
             cand = combined(eng, others, evaluate(eng, new_rows, grp.cars, priced=False))
             if cand.cost < cur.cost - 1e-9 * max(1.0, abs(cur.cost)):
                 rows = np.concatenate([rows[~mine], new_rows])
-                cand.decisions = [tuple(rows.T.copy())]
+                cand.decisions = [tuple(rows.T)]  # views: `rows` is made anew, never written in place
                 cur = cand
                 accepted += 1
                 gained = True
