@@ -619,6 +619,8 @@ class Engine:
         """Add the forced rest of the edge each of `cars` starts on (cost into `sep`, occupancy into the
         edge-count differences `dv`); return the cars whose edge outlasts the horizon (terminal paid)."""
         ent = cars[self.entry_edge[cars] >= 0]
+        if ent.size == 0:  # most engines (every car at a node): none of the scatter calls below (40 us)
+            return ent
         es = self.entry_steps[ent]
         inside = np.minimum(es, self.H)
         sep[ent] += self.vot * inside + self.du * (es - inside)
