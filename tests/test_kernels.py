@@ -59,13 +59,17 @@ def _one_group(data_dir) -> Problem:  # type: ignore[no-untyped-def]
     return dataclasses.replace(p, cars=tuple(c for c in p.cars if c.destination == dests.most_common(1)[0][0]))
 
 
-@pytest.mark.parametrize("slabs", [True, False], ids=["slabs", "levels"])
+def _irish_mix(data_dir) -> Problem:  # type: ignore[no-untyped-def]
+    """Cars of three vehicle types: three blocks of a few groups each."""
+    return irish(60, seed=4, vehicles=VEHICLE_MIX)
+
+
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
-@pytest.mark.parametrize("make", [lambda d: irish(60, seed=4, vehicles=VEHICLE_MIX), _mid_run, _one_group],
-                         ids=["irish-mix", "sioux-mid-run", "irish-one-group"])
+@pytest.mark.parametrize(("make", "slabs"), [(_irish_mix, True), (_irish_mix, False), (_mid_run, True),
+                                             (_mid_run, False), (_one_group, True)],
+                         ids=["irish-mix-slabs", "irish-mix-levels", "sioux-mid-run-slabs", "sioux-mid-run-levels",
+                              "irish-one-group"])
 def test_kernel_matches_numpy_reference(data_dir, make, dtype, slabs, monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    if make is _one_group and not slabs:
-        pytest.skip("one group has a kernel of its own either way")
     p = make(data_dir)
     eng = _engine(p, dtype, seed=1)
     if make is _one_group:  # the kernel for one group runs, with cars at several start levels
