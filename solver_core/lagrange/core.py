@@ -111,7 +111,9 @@ class NetworkArrays:
     the j-th out-edge of the first `slot_count[j]` of them, and `perm` concatenates the slots, so each
     slot is a contiguous block of edges whose tails are a prefix of `out_nodes`. Stations: every
     station node (`st_all`, chargers `S_all`, row by node `st_row`) and the chargeable ones (`st_ch`,
-    row by node `ch_row`, their rows in `st_all`: `ch_to_all`); -1 where a node has none."""
+    row by node `ch_row`, their rows in `st_all`: `ch_to_all`); -1 where a node has none. The
+    unpriced drive costs per (edge, step) and the step each arc ends (capped at H): `drive_base`,
+    `drive_ends` (`Engine.drive_costs`)."""
 
     out_pad: np.ndarray
     out_nodes: np.ndarray
@@ -124,6 +126,8 @@ class NetworkArrays:
     st_ch: np.ndarray
     ch_row: np.ndarray
     ch_to_all: np.ndarray
+    drive_base: np.ndarray
+    drive_ends: np.ndarray
 
     @classmethod
     def of(cls, disc: Discretisation) -> NetworkArrays:
@@ -145,9 +149,16 @@ class NetworkArrays:
         st_ch = st_all[S_all > 0]
         ch_row = np.full(N, -1, dtype=np.int64)
         ch_row[st_ch] = np.arange(st_ch.size)
+        H = disc.horizon
+        tau = disc.edge_steps.astype(np.int64)
+        k = np.arange(H)[None, :]
+        ends = np.minimum(k + tau[:, None], H)
+        inside = ends - k
+        base = disc.drive_step_cost * inside + disc.drive_unit * (tau[:, None] - inside)
         return cls(out_pad=out_pad, out_nodes=out_nodes, slot_count=slot_count, perm=perm,
                    slot_start=np.concatenate([[0], np.cumsum(slot_count)]).astype(np.int64),
-                   st_all=st_all, S_all=S_all, st_row=st_row, st_ch=st_ch, ch_row=ch_row, ch_to_all=st_row[st_ch])
+                   st_all=st_all, S_all=S_all, st_row=st_row, st_ch=st_ch, ch_row=ch_row, ch_to_all=st_row[st_ch],
+                   drive_base=base, drive_ends=ends)
 
 
 def network_arrays(disc: Discretisation) -> NetworkArrays:
@@ -202,7 +213,8 @@ class Engine:
         self.block_of = np.zeros(n_cars, dtype=np.int64)
         self.group_of = np.zeros(n_cars, dtype=np.int64)
         self.blocks: list[Block] = []
-        self.fresh_s_per_byte = 0.0  # seconds per byte of a fresh value tensor's allocation (measured)
+        # seconds per byte of a fresh value tensor's allocation (measured where it is filled whole: wipe_on_fork)
+        self.fresh_s_per_byte = 0.0
         by_vehicle: dict[Vehicle, int] = {}
         group_index: list[dict[tuple[int, int], int]] = []
         for c, s in enumerate(setups):
@@ -276,7 +288,16 @@ class Engine:
             vctg[:, :, g] = cost_to_go(disc, blk.vehicle, dest, arr)
         blk.vctg = vctg
         started = time.perf_counter()
-        blk.V = fresh_memory((H + 1, N, Lp, G), self.dtype, fill=INF, wipe_on_fork=self.wipe_on_fork)
+        if self.wipe_on_fork:  # the solver's own engine: INF everywhere, and its fill timed (below)
+            blk.V = fresh_memory((H + 1, N, Lp, G), self.dtype, fill=INF, wipe_on_fork=True)
+        else:
+            # only the level padding must be INF: a pass writes every state it or a walk reads (from a
+            # state a car can be in, the states it reads are such states, the padding, or the horizon's
+            # layer, which each pass sets; `tests/test_kernels.py`); the rest of a reused mapping is
+            # left as it was (a fill of every value was 0.93 s of a 12 s search at 2000 Irish cars)
+            blk.V = fresh_memory((H + 1, N, Lp, G), self.dtype, recycle=True)
+            blk.V[:, :, : blk.P] = INF
+            blk.V[:, :, blk.P + L1:] = INF
         # fresh memory's first touch can cost more than a backward pass over it (0.3-0.7 s per GB in
         # small pages here, 2.2 s in huge pages): what the waited-steps DP's slices, mapped the same
         # way (`memory.fresh_memory`), will cost
@@ -313,20 +334,17 @@ class Engine:
     def drive_costs(self, mu: np.ndarray | None) -> np.ndarray:
         """DC[e, k]: cost of a drive arc leaving at k (value of time inside the horizon, the rest of the
         edge past H at the terminal rate, plus mu on each step inside when given). Without mu it is
-        computed once per engine (do not modify the returned array)."""
+        made once per discretisation and shared by its engines (do not modify the returned array)."""
         if mu is None:
             return self._unpriced_drive_costs()[0]
         return self._drive_costs(mu)
 
     def _unpriced_drive_costs(self) -> tuple[np.ndarray, np.ndarray]:
         """The unpriced drive costs and, per (edge, step), the step the arc ends (capped at H),
-        computed on first use."""
-        if self._unpriced is None:
-            k = np.arange(self.H)[None, :]
-            end = np.minimum(k + self.tau[:, None], self.H)
-            inside = end - k
-            over = self.tau[:, None] - inside
-            self._unpriced = (self.vot * inside + self.du * over, end)
+        the discretisation's (`NetworkArrays`)."""
+        if self._unpriced is None:  # the discretisation's, made once for every engine on it
+            arrays = network_arrays(self.disc)
+            self._unpriced = (arrays.drive_base, arrays.drive_ends)
         return self._unpriced
 
     def _drive_costs(self, mu: np.ndarray) -> np.ndarray:
