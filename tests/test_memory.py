@@ -148,20 +148,13 @@ def test_an_engine_made_to_wipe_its_value_tensors_on_fork_keeps_them_here_and_a_
     for eng in (plain, wiped):
         eng.backward()
     V, kept = wiped.blocks[0].V, plain.blocks[0].V
-    blk = plain.blocks[0]
-    # where a pass writes (its live states from each node's first step, and the horizon's layer): the
-    # plain engine leaves the rest of its tensor as its memory had it (only the level padding is INF)
-    computed = np.zeros(V.shape[:3], dtype=bool)
-    after = (np.arange(plain.H)[:, None] >= plain.first_step[None, :])[:, :, None]
-    computed[: plain.H, :, blk.P: blk.P + blk.L1] = blk.live & after
-    computed[plain.H, :, blk.P: blk.P + blk.L1] = True
     finite = np.isfinite(V)
-    assert finite.any() and np.array_equal(V[computed], kept[computed])  # the same values here
+    assert finite.any() and np.array_equal(V, kept)  # the same values here
     assert _child_reads(V) == 0.0  # a child sees zeros
     shared = fresh_memory(kept.shape, np.float32)  # mapped as an engine's own tensors are
     shared[...] = np.where(np.isfinite(kept), kept, 0.0)
     assert float(shared.sum()) > 0 and _child_reads(shared) == float(shared.sum())  # shared: not wiped
-    assert np.array_equal(V[computed], kept[computed])  # and this process keeps its values
+    assert np.array_equal(V, kept)  # and this process keeps its values
 
 
 def test_the_scalable_solver_holds_neither_its_start_plans_engine_nor_shares_its_own_with_the_child(

@@ -213,8 +213,7 @@ class Engine:
         self.block_of = np.zeros(n_cars, dtype=np.int64)
         self.group_of = np.zeros(n_cars, dtype=np.int64)
         self.blocks: list[Block] = []
-        # seconds per byte of a fresh value tensor's allocation (measured where it is filled whole: wipe_on_fork)
-        self.fresh_s_per_byte = 0.0
+        self.fresh_s_per_byte = 0.0  # seconds per byte of a fresh value tensor's allocation (measured)
         by_vehicle: dict[Vehicle, int] = {}
         group_index: list[dict[tuple[int, int], int]] = []
         for c, s in enumerate(setups):
@@ -288,16 +287,7 @@ class Engine:
             vctg[:, :, g] = cost_to_go(disc, blk.vehicle, dest, arr)
         blk.vctg = vctg
         started = time.perf_counter()
-        if self.wipe_on_fork:  # the solver's own engine: INF everywhere, and its fill timed (below)
-            blk.V = fresh_memory((H + 1, N, Lp, G), self.dtype, fill=INF, wipe_on_fork=True)
-        else:
-            # only the level padding must be INF: a pass writes every state it or a walk reads (from a
-            # state a car can be in, the states it reads are such states, the padding, or the horizon's
-            # layer, which each pass sets; `tests/test_kernels.py`); the rest of a reused mapping is
-            # left as it was (a fill of every value was 0.93 s of a 12 s search at 2000 Irish cars)
-            blk.V = fresh_memory((H + 1, N, Lp, G), self.dtype, recycle=True)
-            blk.V[:, :, : blk.P] = INF
-            blk.V[:, :, blk.P + L1:] = INF
+        blk.V = fresh_memory((H + 1, N, Lp, G), self.dtype, fill=INF, wipe_on_fork=self.wipe_on_fork)
         # fresh memory's first touch can cost more than a backward pass over it (0.3-0.7 s per GB in
         # small pages here, 2.2 s in huge pages): what the waited-steps DP's slices, mapped the same
         # way (`memory.fresh_memory`), will cost

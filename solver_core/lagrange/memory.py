@@ -38,17 +38,16 @@ _POPULATE_WRITE = 23 if sys.platform.startswith("linux") else None
 
 
 def fresh_memory(shape: int | tuple[int, ...], dtype: np.dtype | type, *, fill: float | None = None,
-                 wipe_on_fork: bool = False, populate: bool = False, recycle: bool = False) -> np.ndarray:
+                 wipe_on_fork: bool = False, populate: bool = False) -> np.ndarray:
     """An array of `shape` and `dtype`, in small pages (SMALL_PAGES) from OWN_MAP_BYTES on or where
     wiped, untouched, or filled with `fill`. Its pages are made at once (MADV_POPULATE_WRITE) with
     `populate` or a fill: memory about to be written whole. A filled array may get the mapping of one
     no longer used (RECYCLE_MAX_BYTES). With `wipe_on_fork` a forked child sees zeros there instead of
     sharing the pages: for memory no child reads, whose next fill in this process would otherwise copy
-    every page the child shares (0.24 s against 0.06 s for 0.4 GB). With `recycle` and no `fill` the
-    array may get such a mapping too, its old values in it: for a caller that writes what it reads."""
+    every page the child shares (0.24 s against 0.06 s for 0.4 GB)."""
     size = int(np.prod(shape))
-    populate = populate or fill is not None or recycle
-    recyclable = (fill is not None or recycle) and not wipe_on_fork
+    populate = populate or fill is not None
+    recyclable = fill is not None and not wipe_on_fork
     out = _recycled_array(size, dtype) if recyclable else None
     if out is None:
         out = _untouched(size, dtype, wipe_on_fork=wipe_on_fork, populate=populate)
