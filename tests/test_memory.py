@@ -189,3 +189,35 @@ def test_the_scalable_solver_holds_neither_its_start_plans_engine_nor_shares_its
     sched, _ = scalable.solve_scalable_state(sioux_falls(300, seed=2), time_limit=2.0, target_gap=0.0, parallel=True)
     assert sched.objective is not None and started
     assert seen == {"start engine alive": False, "wiped": True}
+
+
+def test_an_engine_given_a_pooled_value_tensor_computes_what_a_fresh_one_does() -> None:
+    """`memory.reused_tensor`: the value tensor of an engine no longer used goes to the next engine of
+    its shape unfilled, holding the first one's values at other prices; that engine's values and
+    plan are those of an engine whose tensor is filled anew."""
+    import gc
+
+    from solver_core.discretise import Discretisation
+    from solver_core.lagrange.core import Engine
+    from solver_core.scenarios import sioux_falls
+    from solver_core.solvers.common import split_cars
+
+    disc = Discretisation(sioux_falls(30, seed=1))
+    setups, _ = split_cars(disc)
+    memory._tensor_pool.clear()
+    first = Engine(disc, setups[:12])
+    first.mu = first.mu + np.random.default_rng(2).random(first.mu.shape)  # other prices, other values
+    first.backward()
+    address = first.blocks[0].V.ctypes.data
+    del first
+    gc.collect()
+    second = Engine(disc, setups[:12])
+    assert second.blocks[0].V.ctypes.data == address  # the first one's tensor, as it was left
+    fresh = Engine(disc, setups[:12], wipe_on_fork=True)  # never pooled: filled with INF
+    for eng in (second, fresh):
+        eng.backward()
+    np.testing.assert_array_equal(second.car_values(), fresh.car_values())
+    a, b = second.simulate(capacity=True, record=True), fresh.simulate(capacity=True, record=True)
+    assert a.cost == b.cost and np.isfinite(a.cost)
+    np.testing.assert_array_equal(a.v, b.v)
+    np.testing.assert_array_equal(a.U, b.U)

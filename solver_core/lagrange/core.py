@@ -21,6 +21,7 @@ For any multipliers, sum of the cars' best-response costs + the sub-problem mini
 from __future__ import annotations
 
 import time
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,7 +36,7 @@ from solver_core.lagrange.kernels import (
     live_states,
     priced_drive_costs,
 )
-from solver_core.lagrange.memory import fresh_memory
+from solver_core.lagrange.memory import fresh_memory, keep_tensor, reused_tensor
 from solver_core.vehicle import Vehicle
 
 INF = np.inf
@@ -287,7 +288,14 @@ class Engine:
             vctg[:, :, g] = cost_to_go(disc, blk.vehicle, dest, arr)
         blk.vctg = vctg
         started = time.perf_counter()
-        blk.V = fresh_memory((H + 1, N, Lp, G), self.dtype, fill=INF, wipe_on_fork=self.wipe_on_fork)
+        shape = (H + 1, N, Lp, G)
+        reused = None if self.wipe_on_fork else reused_tensor(shape, self.dtype)
+        if reused is None:
+            blk.V = fresh_memory(shape, self.dtype, fill=INF, wipe_on_fork=self.wipe_on_fork)
+        else:  # its padding INF, the rest written before it is read (`memory.reused_tensor`)
+            blk.V = reused
+        if not self.wipe_on_fork:
+            weakref.finalize(blk, keep_tensor, blk.V)
         # fresh memory's first touch can cost more than a backward pass over it (0.3-0.7 s per GB in
         # small pages here, 2.2 s in huge pages): what the waited-steps DP's slices, mapped the same
         # way (`memory.fresh_memory`), will cost

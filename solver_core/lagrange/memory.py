@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import mmap
 import sys
+import threading
 import weakref
 from contextlib import suppress
 
@@ -93,3 +94,30 @@ def _untouched(size: int, dtype: np.dtype | type, *, wipe_on_fork: bool, populat
             with suppress(OSError):  # a kernel without it: its default
                 mem.madvise(a)
     return np.frombuffer(mem, dtype=dtype, count=size)
+
+
+#: Value tensors of engines no longer used (`keep_tensor`), by shape and dtype, up to TENSOR_POOL_BYTES
+#: in all, handed to the next engine of that shape as they are (`reused_tensor`): their level padding
+#: is still INF (no pass writes it) and a pass writes every other state it or a walk reads before
+#: reading it, so what they hold there is never used. The local search builds an engine for nearly
+#: every batch it re-plans, and filling each one's tensors with INF took 0.22 ms (0.9 s of a 12 s
+#: search at 2000 Irish cars).
+TENSOR_POOL_BYTES = 64 * 2**20
+_tensor_pool: dict[tuple[tuple[int, ...], str], list[np.ndarray]] = {}
+_tensor_pool_lock = threading.Lock()
+
+
+def reused_tensor(shape: tuple[int, ...], dtype: np.dtype | type) -> np.ndarray | None:
+    """A value tensor of `shape` and `dtype` an engine no longer uses (`keep_tensor`), or None."""
+    with _tensor_pool_lock:
+        kept = _tensor_pool.get((shape, np.dtype(dtype).str))
+        return kept.pop() if kept else None
+
+
+def keep_tensor(tensor: np.ndarray) -> None:
+    """Keep an engine's value tensor for the next engine of its shape, while the pool has room."""
+    with _tensor_pool_lock:
+        held = sum(t.nbytes for ts in _tensor_pool.values() for t in ts)
+        if held + tensor.nbytes <= TENSOR_POOL_BYTES:
+            _tensor_pool.setdefault((tensor.shape, tensor.dtype.str), []).append(tensor)
+
