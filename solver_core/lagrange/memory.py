@@ -115,7 +115,11 @@ def reused_tensor(shape: tuple[int, ...], dtype: np.dtype | type) -> np.ndarray 
 
 
 def keep_tensor(tensor: np.ndarray) -> None:
-    """Keep an engine's value tensor for the next engine of its shape, while the pool has room."""
+    """Keep an engine's value tensor for the next engine of its shape, while the pool has room and the
+    tensor is a small one (at most RECYCLE_MAX_BYTES: a batch's, not a whole problem's, whose pages
+    are better freed for the slices that come after it)."""
+    if tensor.nbytes > RECYCLE_MAX_BYTES:
+        return
     with _tensor_pool_lock:
         held = sum(t.nbytes for ts in _tensor_pool.values() for t in ts)
         if held + tensor.nbytes <= TENSOR_POOL_BYTES:
