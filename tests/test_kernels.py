@@ -322,3 +322,25 @@ def test_compiled_evaluation_matches_numpy(data_dir, make) -> None:  # type: ign
             a, b = getattr(got, name), getattr(ref, name)
             assert a.dtype == b.dtype and np.array_equal(a, b), name
         assert got.cost == ref.cost
+
+
+def test_warm_up_compiles_every_kernel() -> None:
+    """`kernels.warm_up` leaves no compiled kernel to be compiled inside a solve's budget: in a fresh
+    process (this one's tests have compiled them all by now), every numba kernel of the module has a
+    compiled signature after it (the private helpers, such as `_record`, are compiled into the kernels
+    that call them)."""
+    import subprocess
+    import sys
+
+    script = (
+        "from numba.core.registry import CPUDispatcher\n"
+        "from solver_core.lagrange import kernels\n"
+        "kernels.warm_up()\n"
+        "for name, f in vars(kernels).items():\n"
+        "    if isinstance(f, CPUDispatcher):\n"
+        "        print(name, len(f.signatures))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True, timeout=600)
+    counts = dict(line.split() for line in out.stdout.splitlines())
+    assert {"backward_layers", "backward_slabs", "evaluate_rows", "priced_drive_costs"} <= counts.keys()
+    assert [name for name, n in counts.items() if n == "0" and not name.startswith("_")] == []

@@ -204,7 +204,7 @@ def test_an_engine_given_a_pooled_value_tensor_computes_what_a_fresh_one_does() 
 
     disc = Discretisation(sioux_falls(30, seed=1))
     setups, _ = split_cars(disc)
-    memory._tensor_pool.clear()
+    memory.release_tensors()
     first = Engine(disc, setups[:12])
     first.mu = first.mu + np.random.default_rng(2).random(first.mu.shape)  # other prices, other values
     first.backward()

@@ -255,8 +255,9 @@ class Engine:
             # the backward passes skip the rest (at 1000 Irish cars a quarter of the states)
             blk.live = live_states(self.start_step[cs], self.start_node[cs], self.start_level[cs], self.ch_row,
                                    blk.gain, blk.Dmax, self.out_pad, self.tau, self.head, blk.cons, H, N, blk.L1)
-        # the unpriced drive costs and, per (edge, step), the step the arc ends (capped at H)
-        self._unpriced: tuple[np.ndarray, np.ndarray] | None = None
+        # the unpriced drive costs and, per (edge, step), the step the arc ends (capped at H): the
+        # discretisation's, shared by every engine on it
+        self._drive_base, self._drive_ends = arrays.drive_base, arrays.drive_ends
 
     # ------------------------------------------------------------------ setup
     def _first_steps(self) -> np.ndarray:
@@ -287,19 +288,20 @@ class Engine:
         for g, (dest, arr) in enumerate(blk.keys):
             vctg[:, :, g] = cost_to_go(disc, blk.vehicle, dest, arr)
         blk.vctg = vctg
-        started = time.perf_counter()
         shape = (H + 1, N, Lp, G)
         reused = None if self.wipe_on_fork else reused_tensor(shape, self.dtype)
-        if reused is None:
-            blk.V = fresh_memory(shape, self.dtype, fill=INF, wipe_on_fork=self.wipe_on_fork)
-        else:  # its padding INF, the rest written before it is read (`memory.reused_tensor`)
+        if reused is not None:  # its padding INF, the rest written before it is read (`memory.reused_tensor`)
             blk.V = reused
+        else:
+            started = time.perf_counter()
+            blk.V = fresh_memory(shape, self.dtype, fill=INF, wipe_on_fork=self.wipe_on_fork)
+            # fresh memory's first touch can cost more than a backward pass over it (0.3-0.7 s per GB
+            # in small pages here, 2.2 s in huge pages): what the waited-steps DP's slices, mapped the
+            # same way (`memory.fresh_memory`), will cost
+            elapsed = time.perf_counter() - started
+            self.fresh_s_per_byte = max(self.fresh_s_per_byte, elapsed / max(1, blk.V.nbytes))
         if not self.wipe_on_fork:
             weakref.finalize(blk, keep_tensor, blk.V)
-        # fresh memory's first touch can cost more than a backward pass over it (0.3-0.7 s per GB in
-        # small pages here, 2.2 s in huge pages): what the waited-steps DP's slices, mapped the same
-        # way (`memory.fresh_memory`), will cost
-        self.fresh_s_per_byte = max(self.fresh_s_per_byte, (time.perf_counter() - started) / max(1, blk.V.nbytes))
         key = (blk.vehicle, np.dtype(self.dtype).str)
         cached = disc.engine_arrays.get(key)
         if cached is None:  # destination-free: shared by every engine on this discretisation
@@ -334,23 +336,10 @@ class Engine:
         edge past H at the terminal rate, plus mu on each step inside when given). Without mu it is
         made once per discretisation and shared by its engines (do not modify the returned array)."""
         if mu is None:
-            return self._unpriced_drive_costs()[0]
-        return self._drive_costs(mu)
-
-    def _unpriced_drive_costs(self) -> tuple[np.ndarray, np.ndarray]:
-        """The unpriced drive costs and, per (edge, step), the step the arc ends (capped at H),
-        the discretisation's (`NetworkArrays`)."""
-        if self._unpriced is None:  # the discretisation's, made once for every engine on it
-            arrays = network_arrays(self.disc)
-            self._unpriced = (arrays.drive_base, arrays.drive_ends)
-        return self._unpriced
-
-    def _drive_costs(self, mu: np.ndarray) -> np.ndarray:
-        """`drive_costs` priced by `mu` (a new array): the unpriced part once per engine, mu summed over
-        each arc's steps inside the horizon by a cumulative sum (the local search prices its small
-        engines anew for every group it re-plans; `kernels.priced_drive_costs`)."""
-        base, ends = self._unpriced_drive_costs()
-        return priced_drive_costs(np.ascontiguousarray(mu, dtype=np.float64), base, ends)
+            return self._drive_base
+        # a new array: mu summed over each arc's steps inside the horizon by a running sum, compiled
+        # (`kernels.priced_drive_costs`: the local search prices its small engines anew for every batch)
+        return priced_drive_costs(np.ascontiguousarray(mu, dtype=np.float64), self._drive_base, self._drive_ends)
 
     @property
     def tensor_bytes(self) -> int:
@@ -409,7 +398,7 @@ class Engine:
         """`kernels.backward_slabs`' per-element tables of block `blk`: the station's gain at each
         level repeated for every group (in `dtype`, so its test vectorises with the values), and whether
         each group's trip ends at (node, level); made on first use."""
-        if blk.slab is None or blk.slab[0].dtype != dtype:
+        if blk.slab is None:  # the engine's one dtype
             G, L1 = blk.G, blk.L1
             gain_rep = np.repeat(blk.gain.astype(dtype), G, axis=1)
             at_dest = np.zeros((self.N, L1, G), dtype=np.bool_)

@@ -28,22 +28,19 @@ def plan_rows(sim: SimResult) -> np.ndarray:
 
 
 def evaluate(eng: Engine, rows: np.ndarray, cars: np.ndarray, *, reference: bool = False,
-             priced: bool = True) -> SimResult:
+             cost: bool = True) -> SimResult:
     """Separable cost, edge and station counts, and waiting of `cars` under the decision `rows` (theirs
-    only); `cost` is the aggregate objective when `cars` are all the cars (NaN without `priced`: for a
-    batch's part, which only `combined` prices, 45 us a call at 2000 cars). An engine of one vehicle
-    type is evaluated by the compiled `kernels.evaluate_rows` (`reference`: by numpy, its cross-check;
-    the same values bit for bit)."""
+    only); `cost` is the aggregate objective when `cars` are all the cars (NaN without `cost`, as
+    `Engine.simulate`: for a batch's part, which only `combined` prices, 45 us a call at 2000 cars). An
+    engine of one vehicle type is evaluated by the compiled `kernels.evaluate_rows` (`reference`: by
+    numpy, its cross-check; the same values bit for bit)."""
     if not reference and len(eng.blocks) == 1:
         blk = eng.blocks[0]
-        sep, v, U, W = evaluate_rows(rows, cars, eng.n_cars, eng.H, eng.tau, eng.head, eng.drive_costs(None),
-                                     blk.cons, blk.vctg, eng.group_of, blk.cc, eng.ch_row, eng.st_row,
-                                     eng.st_all.size, eng.entry_edge, eng.entry_steps, eng.start_node,
-                                     eng.start_level, float(eng.vot), float(eng.du))
-        res = SimResult(sep=sep, v=v.astype(float), U=U, W=W, cost=np.nan, decisions=[tuple(rows.T.copy())])
-        if priced:
-            res.cost = eng.aggregate_cost(res)
-        return res
+        sep, counts, U, W = evaluate_rows(rows, cars, eng.n_cars, eng.H, eng.tau, eng.head, eng.drive_costs(None),
+                                          blk.cons, blk.vctg, eng.group_of, blk.cc, eng.ch_row, eng.st_row,
+                                          eng.st_all.size, eng.entry_edge, eng.entry_steps, eng.start_node,
+                                          eng.start_level, float(eng.vot), float(eng.du))
+        return _result(eng, rows, sep, counts.astype(float), U, W, cost)
     H, n = eng.H, eng.n_cars
     car, k, kind, arg, node, level = rows.T
     sep = np.zeros(n)
@@ -70,9 +67,14 @@ def evaluate(eng: Engine, rows: np.ndarray, cars: np.ndarray, *, reference: bool
     end = kind == K_END
     np.add.at(sep, car[end], eng.terminal_values(car[end], node[end], level[end]))
     W = np.bincount(car[kind == K_WAIT], minlength=n).astype(np.int64)
-    v = np.cumsum(dv, axis=1)[:, :H]
+    return _result(eng, rows, sep, np.cumsum(dv, axis=1)[:, :H], U, W, cost)
+
+
+def _result(eng: Engine, rows: np.ndarray, sep: np.ndarray, v: np.ndarray, U: np.ndarray, W: np.ndarray,
+            cost: bool) -> SimResult:
+    """`evaluate`'s result from its counts, priced when `cost`."""
     res = SimResult(sep=sep, v=v, U=U, W=W, cost=np.nan, decisions=[tuple(rows.T.copy())])
-    if priced:
+    if cost:
         res.cost = eng.aggregate_cost(res)
     return res
 
@@ -236,10 +238,10 @@ def improve(eng: Engine, plan: SimResult, deadline: float, max_sweeps: int = 3, 
             chosen[grp.cars] = True
             mine = chosen[rows[:, 0]]  # a lookup per row, not np.isin's sort (0.035 against 0.11 ms)
             chosen[grp.cars] = False
-            own = evaluate(eng, rows[mine], grp.cars, priced=False)
+            own = evaluate(eng, rows[mine], grp.cars, cost=False)
             others = others_of(cur, own)
             new_rows = _replan(eng, sub, grp.cars, others, _wait_price(eng, eng.w0[grp.cars] + own.W[grp.cars]))
-            cand = combined(eng, others, evaluate(eng, new_rows, grp.cars, priced=False))
+            cand = combined(eng, others, evaluate(eng, new_rows, grp.cars, cost=False))
             if cand.cost < cur.cost - 1e-9 * max(1.0, abs(cur.cost)):
                 rows = np.concatenate([rows[~mine], new_rows])
                 cand.decisions = [tuple(rows.T)]  # views: `rows` is made anew, never written in place

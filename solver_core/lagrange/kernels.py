@@ -490,9 +490,10 @@ def waited_walk(slices: np.ndarray, P: int, cars: np.ndarray, group: np.ndarray,
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's disk cache) the kernels for both value dtypes on a one-node
-    problem, so that a long-running process (the service's solver worker, an image build) does not
-    pay the compilation inside its first solve's budget."""
+    """Compile (or load from numba's disk cache) every kernel here, for both value dtypes, on a
+    one-node problem, so that a long-running process (the service's solver worker, an image build)
+    does not pay the compilation inside its first solve's budget (`tests/test_kernels.py` checks that
+    none is left out)."""
     i64 = np.int64
     for f in (np.float32, np.float64):
         V = np.full((2, 1, 3, 1), np.inf, dtype=f)
@@ -511,9 +512,18 @@ def warm_up() -> None:
         waited_walk(V[None], 1, one, one, one, np.ones(1, i64), one, one, one, one, np.zeros(1, np.bool_), 0.1,
                     np.full((1, 1), -1, i64), none, 0, none, none, np.zeros((0, 1)), np.full(1, -1, i64),
                     np.zeros((1, 3), i64), np.zeros((0, 1, 1)), np.zeros((0, 1)), 1, np.zeros(0), np.empty((3, 6), i64))
+        G = 2  # the slab pass over a block of two groups, V[k, n, level * G + g]
+        S = np.full((2, 1, 3 * G), np.inf, dtype=f)
+        backward_slabs(S, S, np.zeros(G, f), np.zeros((0, 1, 1), f), np.full(1, -1, i64), np.zeros((1, G), f),
+                       np.full((1, 1), -1, i64), none, none, none, np.zeros((0, 1), f), np.zeros((1, G), np.bool_),
+                       np.zeros(1, i64), np.ones((1, 1, 1), np.bool_), 0, 1, 1, 1, G)
     for live in (live_states_by_bits, live_states_by_level):
         live(one, one, one, np.full(1, -1, i64), np.zeros((1, 1), i64), 0, np.full((1, 1), -1, i64), none, none, none,
              1, 1, 1)
+    evaluate_rows(np.zeros((0, 6), i64), one, 1, 1, none, none, np.zeros((0, 1)), none, np.zeros((1, 1, 1)), one,
+                  np.zeros((0, 1, 1)), np.full(1, -1, i64), np.full(1, -1, i64), 0, np.full(1, -1, i64), one, one, one,
+                  0.1, 0.1)
+    priced_drive_costs(np.zeros((0, 1)), np.zeros((0, 1)), np.zeros((0, 1), i64))
 
 
 @njit(cache=True, nogil=True, fastmath={"nnan"})

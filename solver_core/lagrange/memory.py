@@ -104,6 +104,7 @@ def _untouched(size: int, dtype: np.dtype | type, *, wipe_on_fork: bool, populat
 #: search at 2000 Irish cars).
 TENSOR_POOL_BYTES = 64 * 2**20
 _tensor_pool: dict[tuple[tuple[int, ...], str], list[np.ndarray]] = {}
+_tensor_pool_bytes = [0]  # what the pool holds
 _tensor_pool_lock = threading.Lock()
 
 
@@ -111,7 +112,11 @@ def reused_tensor(shape: tuple[int, ...], dtype: np.dtype | type) -> np.ndarray 
     """A value tensor of `shape` and `dtype` an engine no longer uses (`keep_tensor`), or None."""
     with _tensor_pool_lock:
         kept = _tensor_pool.get((shape, np.dtype(dtype).str))
-        return kept.pop() if kept else None
+        if not kept:
+            return None
+        tensor = kept.pop()
+        _tensor_pool_bytes[0] -= tensor.nbytes
+        return tensor
 
 
 def keep_tensor(tensor: np.ndarray) -> None:
@@ -121,7 +126,14 @@ def keep_tensor(tensor: np.ndarray) -> None:
     if tensor.nbytes > RECYCLE_MAX_BYTES:
         return
     with _tensor_pool_lock:
-        held = sum(t.nbytes for ts in _tensor_pool.values() for t in ts)
-        if held + tensor.nbytes <= TENSOR_POOL_BYTES:
+        if _tensor_pool_bytes[0] + tensor.nbytes <= TENSOR_POOL_BYTES:
             _tensor_pool.setdefault((tensor.shape, tensor.dtype.str), []).append(tensor)
+            _tensor_pool_bytes[0] += tensor.nbytes
 
+
+
+def release_tensors() -> None:
+    """Drop every pooled value tensor (`keep_tensor`)."""
+    with _tensor_pool_lock:
+        _tensor_pool.clear()
+        _tensor_pool_bytes[0] = 0

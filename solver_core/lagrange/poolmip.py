@@ -135,7 +135,7 @@ def choose_plans(eng: Engine, cur: SimResult, rows: np.ndarray, cars: np.ndarray
     mine = np.isin(rows[:, 0], cars)
     own_rows = rows[mine]
     current = columns_of(eng, own_rows, cars)
-    others = others_of(cur, evaluate(eng, own_rows, cars, priced=False))
+    others = others_of(cur, evaluate(eng, own_rows, cars, cost=False))
     cols: list[Column] = []
     first = np.zeros(cars.size + 1, dtype=np.int64)  # cars' first column; the current plan first
     for i, c in enumerate(cars.tolist()):

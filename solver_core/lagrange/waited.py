@@ -155,7 +155,7 @@ def _reinsert(eng: Engine, cur: SimResult, rows: np.ndarray, order: np.ndarray,
     """`cur` with the cars of `order` removed and put back one by one, each by its waited DP against
     everyone else (the cars put back before it included)."""
     mine = np.isin(rows[:, 0], order)
-    others = others_of(cur, evaluate(eng, rows[mine], order, priced=False))
+    others = others_of(cur, evaluate(eng, rows[mine], order, cost=False))
     kept = [rows[~mine]]
     for c in order:
         car = np.array([c])
@@ -165,7 +165,7 @@ def _reinsert(eng: Engine, cur: SimResult, rows: np.ndarray, order: np.ndarray,
         assert waited is not None  # no deadline given
         new_rows = walk_waited(sub, 0, waited[1][0], others.U.copy())
         new_rows[:, 0] = c
-        others = combined(eng, others, evaluate(eng, new_rows, car, priced=False))
+        others = combined(eng, others, evaluate(eng, new_rows, car, cost=False))
         kept.append(new_rows)
     return others, np.concatenate(kept)
 
