@@ -552,3 +552,33 @@ def test_mip_rounds_are_tried_once_the_sweeps_slow_down() -> None:
     assert _mip_trial_due(1371, 0, slow, 580.0)
     assert not _mip_trial_due(int(MIP_RETRY_GROWTH * 1000) - 1, 1000, 0.0, 580.0)  # too few new plans
     assert _mip_trial_due(int(MIP_RETRY_GROWTH * 1000), 1000, 0.0, 580.0)
+
+
+def test_cold_start_launches_the_search_from_a_walk_where_the_iterations_fit(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """On a cold start where LAUNCH_AFTER stronger iterations fit early in the budget, the search
+    child is launched after them from their capacity walk (a plan within capacity, which the final
+    plan is no dearer than); where they do not fit it starts at once from the selfish plan, and
+    either way the schedule is valid and beats the selfish plan."""
+    import re
+
+    from solver_core.solvers import scalable
+    from solver_core.solvers.selfish import solve_selfish_cheapest
+
+    p = irish(300, seed=2)
+    base = solve_selfish_cheapest(p).objective
+    assert base is not None
+    monkeypatch.setattr(scalable, "LAUNCH_AFTER", 3)
+    s, _ = solve_scalable_state(p, time_limit=5, parallel=True, target_gap=0.0)
+    _valid(p, s)
+    note = next(n for n in s.notes if "the local search launched" in n)
+    assert "after 3 stronger iterations, from their capacity walk" in note
+    walked = float(re.findall(r"capacity walk \(([\d.]+)\)", note)[0])
+    assert s.objective is not None and s.objective <= walked + 1e-6 * walked
+    assert s.objective < base - 1.0
+    assert any("local search accepted" in n and " 0 group re-plans" not in n for n in s.notes)
+    monkeypatch.setattr(scalable, "LAUNCH_AFTER", 10_000)  # never fits: the search starts at once
+    s, _ = solve_scalable_state(p, time_limit=3, parallel=True, target_gap=0.0)
+    _valid(p, s)
+    assert not any("the local search launched" in n for n in s.notes)
+    assert any("local search accepted" in n and " 0 group re-plans" not in n for n in s.notes)
+    assert s.objective is not None and s.objective < base - 1.0

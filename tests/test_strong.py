@@ -448,3 +448,30 @@ def test_touching_the_slices_leaves_them_as_the_spare(data_dir) -> None:  # type
         assert all(np.isinf(s).all() for s in stacks)
     assert strong._spare[0] is kept  # used again, not reallocated
     strong.release_slices()
+
+
+def test_capacity_walk_at_other_prices_walks_their_slices_and_keeps_the_engines(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """`waited.capacity_walk_at` gives the walk along slices computed at the prices it is handed (the
+    same rows as `capacity_walk` on slices made at those prices directly), writes them into the
+    slices it is given, and leaves the engine's own prices as they were."""
+    from solver_core.lagrange.waited import capacity_walk, capacity_walk_at
+
+    p = congested_sioux_falls()
+    eng, _ = selfish_engine(p)
+    cap = 3
+    mine = eng.mu.copy(), eng.lam.copy()
+    other = eng.mu.copy(), np.full_like(eng.lam, -20.0)  # plugs cheap everywhere: another walk
+    got = eng.waited_values(cap)
+    assert got is not None
+    at_mine = capacity_walk(eng, got[1])
+    stacks = [s.copy() for s in got[1]]
+    walked = capacity_walk_at(eng, stacks, other)
+    assert np.array_equal(eng.mu, mine[0]) and np.array_equal(eng.lam, mine[1])
+    eng.mu, eng.lam = other[0].copy(), other[1].copy()
+    there = eng.waited_values(cap)
+    assert there is not None
+    assert np.array_equal(walked, capacity_walk(eng, there[1]))
+    assert not np.array_equal(walked, at_mine)  # the prices handed in were used
+    assert all(np.array_equal(a, b) for a, b in zip(stacks, there[1], strict=True))
+    plan = evaluate(eng, walked, np.arange(eng.n_cars))
+    assert (plan.U - eng.S_all[:, None]).max() <= 0

@@ -44,9 +44,9 @@ from solver_core.lagrange.core import K_CHARGE, K_DRIVE, K_WAIT, Engine, SimResu
 from solver_core.lagrange.improve import StepClock, evaluate, improve, plan_rows
 from solver_core.lagrange.kernels import warm_up
 from solver_core.lagrange.poolmip import MipSearch, PlanPool
-from solver_core.lagrange.relink import Relinked, choose_between
+from solver_core.lagrange.relink import Relinked, choose_between, within_capacity
 from solver_core.lagrange.strong import spare_fits, strong_prices, touch_slices
-from solver_core.lagrange.waited import capacity_walk, ruin_recreate
+from solver_core.lagrange.waited import capacity_walk, capacity_walk_at, ruin_recreate
 from solver_core.plan import assemble_schedule
 from solver_core.problem import Problem
 from solver_core.schedule import Schedule, Status, TerminationCondition
@@ -173,6 +173,20 @@ POST_EVERY = 0.05
 #: two saved 125-355; the choice with the walk itself, unsearched, at 65 / 75 % of the window was no
 #: better than none (within the runs' noise, and once the child overran its deadline).
 RELINK_SEARCH = 0.55
+#: On a cold start the search child is launched from the capacity walk along the stronger price
+#: iterations' slices (at their best bound's prices) after LAUNCH_AFTER of them, or at the first one
+#: to end past LAUNCH_SHARE of the time left after the start plans, whichever comes first; at once,
+#: from the selfish plan, where LAUNCH_AFTER of them would not end by then (or LAUNCH_AFTER is 0).
+#: The search alone from such a walk ends far cheaper than from the selfish plan in half the time
+#: (`bench/search.py --walk-after 12 --walk-cap 8`, seed 1: 2000 Irish cars 89799 in 6 s against
+#: 91066 in 12 s, Sioux Falls 103018 against 103554). Solves of 15 s, 2000 cars, seeds 1-2 against
+#: the launch at once: Irish 89650 / 87162 against 90588 / 87394 (after 12, at the best prices;
+#: 90418 / 87288 at the last iteration's prices), Sioux Falls 103078 / 108640 against 104065 /
+#: 109516; seed 1 after 8 / 16: Irish 90515 / 89601, Sioux Falls 103594 / 102856. At 1000 Irish
+#: cars in 5 s the launch at 40 % came after 5-9 iterations and the plans were no cheaper (-150 to
+#: +390, seeds 1-3 twice): there LAUNCH_AFTER of them do not fit and the search starts at once.
+LAUNCH_AFTER = 16
+LAUNCH_SHARE = 0.4
 RELINK_MIN_SECONDS = 0.5
 #: The choice's MIP ends this share of that time (at least 0.1 s) before the search's deadline (set to
 #: end there, it overran by up to 0.15 s of 2.6 at 1000 Irish cars; with this margin it ended 0.01-0.05
@@ -452,7 +466,8 @@ def _warm_waited_bound(eng: Engine, best: _Best, dual: _Dual, deadline: float, t
 def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult, dual_end: float,
                       share: float, target_gap: float, max_iterations: int, notes: list[str],
                       post: Callable[[np.ndarray], object] | None = None,
-                      on_slices: Callable[[list[np.ndarray]], object] | None = None) -> None:
+                      on_slices: Callable[[list[np.ndarray]], object] | None = None,
+                      on_mode: Callable[[str, float], object] | None = None) -> None:
     """The price iterations until `dual_end` (`share` seconds of the budget are theirs), the last
     STRONG_SHARE of them given to price iterations on the relaxation with waiting priced per path
     where STRONG_MIN_ITERATIONS of those fit (up to MIP_MAX_CARS cars the last INTEGER_SHARE of that
@@ -472,6 +487,8 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         # touch slower than measured would make it end past the deadline
         touch_slices(eng, 0)
         waited_cost = _waited_cost(eng, dual, 0)
+    if on_mode is not None:
+        on_mode(mode, each)
     reserve = window if mode == "strong" else waited_cost if mode == "waited" else 0.0
     first_lower = dual.lower
     _dual_loop(eng, best, dual, dual_end - reserve, target_gap, max_iterations)
@@ -811,18 +828,51 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         feed = Feed(FEED_PLANS * _rows_bytes(eng) // 2)  # the stronger iterations' plans, as int32
         walks = Feed(_rows_bytes(eng) // 2 + 4096)  # one plan within capacity for relinking, as int32
         relinks = warm_start is not None
-        child = Forked(lambda: _search(eng, start, deadline - CHILD_MARGIN * remaining,
-                                       _enough(target_gap, shared, latest, POST_EVERY * remaining), last=True,
-                                       plans=feed.take, ready=feed.ready, second=walks.take if relinks else None,
-                                       second_ready=walks.ready))
+        child: Forked | None = None
+
+        def launch(start: SimResult) -> None:
+            """The search child forked now, from `start`, for the rest of the budget."""
+            nonlocal child
+            child = Forked(lambda: _search(eng, start, deadline - CHILD_MARGIN * remaining,
+                                           _enough(target_gap, shared, latest, POST_EVERY * remaining), last=True,
+                                           plans=feed.take, ready=feed.ready, second=walks.take if relinks else None,
+                                           second_ready=walks.ready))
+
+        # a cold start's search starts from the capacity walk along the stronger iterations' slices
+        # once their prices are good (LAUNCH_AFTER of them), where those fit early in the budget;
+        # until then the price iterations run alone (and faster: the child's passes share the caches)
+        if relinks or LAUNCH_AFTER <= 0:
+            launch(start)
         walked = not relinks
+        launch_at = time.perf_counter() + LAUNCH_SHARE * remaining
+        strong_seen = 0
 
         def walk(stacks: list[np.ndarray]) -> None:
-            """The cars walked within capacity along the first slices, handed to the child (warm starts)."""
-            nonlocal walked
+            """The cars walked within capacity along the slices: on a warm start the first slices'
+            walk handed to the child (relinking), on a cold start the child launched from a walk."""
+            nonlocal walked, strong_seen
+            strong_seen += 1
             if not walked:
                 walked = True
                 walks.post(capacity_walk(eng, stacks).astype(np.int32))
+            if child is not None or (strong_seen < LAUNCH_AFTER and time.perf_counter() < launch_at):
+                return
+            prices = best.prices[:2] if best.prices is not None else (eng.mu, eng.lam)
+            walked_plan = evaluate(eng, capacity_walk_at(eng, stacks, prices), np.arange(eng.n_cars))
+            if not within_capacity(eng, walked_plan):  # by construction it is; never searched from if not
+                launch(start)
+                return
+            _offer(best, walked_plan)
+            launch(walked_plan)
+            notes.append(f"the local search launched {time.perf_counter() - t0:.2f} s into the solve, after "
+                         f"{strong_seen} stronger iterations, from their capacity walk ({walked_plan.cost:.2f})")
+
+        def mode_chosen(mode: str, each: float) -> None:
+            """The child starts at once without stronger iterations (no slices to walk along) or where
+            LAUNCH_AFTER of them, at `each` seconds, would end past the launch's latest time."""
+            if child is None and (mode != "strong" or time.perf_counter() + LAUNCH_AFTER * each > launch_at):
+                launch(start)
+
         dropped = 0  # plans the feed had no room for
 
         def post(rows: np.ndarray) -> None:
@@ -831,15 +881,19 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
 
         try:
             _bound_refinement(eng, best, dual, selfish, deadline, remaining, target_gap,
-                              max_iterations, notes, post=post, on_slices=walk)
+                              max_iterations, notes, post=post, on_slices=walk, on_mode=mode_chosen)
+            if child is None:  # the stronger iterations ended before the launch (target reached, or no time)
+                launch(start if best.sim is None else best.sim)
             _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)
         except BaseException:
-            child.close()  # not left running (it is not daemonic) when the price iterations fail
+            if child is not None:
+                child.close()  # not left running (it is not daemonic) when the price iterations fail
             feed.close()
             walks.close()
             raise
         if dropped:
             notes.append(f"{dropped} stronger iterations' plans did not fit the search's feed (FEED_PLANS)")
+        assert child is not None
         try:
             outcome = child.result(deadline - time.perf_counter() + CHILD_GRACE * remaining)
             counts = (outcome.replans, outcome.mip_choices, outcome.lns_moves, outcome.pooled)
