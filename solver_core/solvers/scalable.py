@@ -19,7 +19,9 @@
    (`solver_core.lagrange.poolmip`), while those save more per second; once it converges, ruin and recreate
    (`solver_core.lagrange.waited`) with waiting priced per path until the budget ends. Every plan
    respects capacity; the best is kept. Where fork is available the search runs in a child process
-   (the second core) for the whole budget while this process moves the prices.
+   (the second core) while this process moves the prices: for the whole budget from the start plan,
+   or, on a cold start whose first LAUNCH_AFTER stronger iterations end early in the budget, from
+   the walk within capacity along their slices at their best prices (a far better start).
 4. Warm start: prices and plans of the previous tick, shifted by the steps the state advanced.
 """
 
@@ -184,9 +186,14 @@ RELINK_SEARCH = 0.55
 #: 90418 / 87288 at the last iteration's prices), Sioux Falls 103078 / 108640 against 104065 /
 #: 109516; seed 1 after 8 / 16: Irish 90515 / 89601, Sioux Falls 103594 / 102856. At 1000 Irish
 #: cars in 5 s the launch at 40 % came after 5-9 iterations and the plans were no cheaper (-150 to
-#: +390, seeds 1-3 twice): there LAUNCH_AFTER of them do not fit and the search starts at once.
+#: +390, seeds 1-3 twice): there LAUNCH_AFTER of them do not fit and the search starts at once. At
+#: 40 % the 2000 Irish cars' solve in a fresh process (each of `bench/scale.py`'s) was on the edge
+#: of fitting (started at once in 1 of 2 and 3 of 3 runs, plans 90539 median); at 50 % it launched
+#: in 3 of 3, plans 89666-89766 against 90540-90783 at once. Where the search from the selfish plan
+#: meets the target within a second (Sioux Falls, 500 cars, 1.0 % in 0.5 s), the launch, where
+#: it fits, makes the solve end later (2 s) with a smaller gap (0.4 %).
 LAUNCH_AFTER = 16
-LAUNCH_SHARE = 0.4
+LAUNCH_SHARE = 0.5
 RELINK_MIN_SECONDS = 0.5
 #: The choice's MIP ends this share of that time (at least 0.1 s) before the search's deadline (set to
 #: end there, it overran by up to 0.15 s of 2.6 at 1000 Irish cars; with this margin it ended 0.01-0.05
