@@ -555,10 +555,10 @@ def test_mip_rounds_are_tried_once_the_sweeps_slow_down() -> None:
 
 
 def test_cold_start_launches_the_search_from_a_walk_where_the_iterations_fit(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    """On a cold start where LAUNCH_AFTER stronger iterations fit early in the budget, the search
-    child is launched after them from their capacity walk (a plan within capacity, which the final
-    plan is no dearer than); where they do not fit it starts at once from the selfish plan, and
-    either way the schedule is valid and beats the selfish plan."""
+    """On a cold start where LAUNCH_AFTER stronger iterations fit early in the budget and leave the
+    search LAUNCH_MIN_SEARCH seconds after, the search child is launched after them from their
+    capacity walk (a plan within capacity, which the final plan is no dearer than); otherwise it
+    starts at once from the selfish plan, and either way the schedule is valid and beats it."""
     import re
 
     from solver_core.solvers import scalable
@@ -568,6 +568,11 @@ def test_cold_start_launches_the_search_from_a_walk_where_the_iterations_fit(dat
     base = solve_selfish_cheapest(p).objective
     assert base is not None
     monkeypatch.setattr(scalable, "LAUNCH_AFTER", 3)
+    # a 5 s budget leaves the search less than LAUNCH_MIN_SEARCH after the launch's latest time
+    s, _ = solve_scalable_state(p, time_limit=5, parallel=True, target_gap=0.0)
+    _valid(p, s)
+    assert not any("the local search launched" in n for n in s.notes)
+    monkeypatch.setattr(scalable, "LAUNCH_MIN_SEARCH", 1.0)
     s, _ = solve_scalable_state(p, time_limit=5, parallel=True, target_gap=0.0)
     _valid(p, s)
     note = next(n for n in s.notes if "the local search launched" in n)

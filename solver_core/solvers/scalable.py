@@ -189,11 +189,16 @@ RELINK_SEARCH = 0.55
 #: +390, seeds 1-3 twice): there LAUNCH_AFTER of them do not fit and the search starts at once. At
 #: 40 % the 2000 Irish cars' solve in a fresh process (each of `bench/scale.py`'s) was on the edge
 #: of fitting (started at once in 1 of 2 and 3 of 3 runs, plans 90539 median); at 50 % it launched
-#: in 3 of 3, plans 89666-89766 against 90540-90783 at once. Where the search from the selfish plan
-#: meets the target within a second (Sioux Falls, 500 cars, 1.0 % in 0.5 s), the launch, where
-#: it fits, makes the solve end later (2 s) with a smaller gap (0.4 %).
+#: in 3 of 3, plans 89666-89766 against 90540-90783 at once. On a machine running 1.6 times slower
+#: (Sioux Falls launched 3.8-4.4 s in instead of 2.4-2.6) the 2000 Irish cars' 16 iterations did not
+#: fit in half the time in 1 of 2 solves, and the search started at once as before.
+#: The search from a walk needs seconds to converge (at 1000 Irish cars it still gains from 3 to 6 s),
+#: so the launch is delayed only where at least LAUNCH_MIN_SEARCH seconds would be left after its
+#: latest time: never in a 5 s solve, whose search starts at once (and may meet the target within a
+#: second there, as before the launch).
 LAUNCH_AFTER = 16
 LAUNCH_SHARE = 0.5
+LAUNCH_MIN_SEARCH = 4.0
 RELINK_MIN_SECONDS = 0.5
 #: The choice's MIP ends this share of that time (at least 0.1 s) before the search's deadline (set to
 #: end there, it overran by up to 0.15 s of 2.6 at 1000 Irish cars; with this margin it ended 0.01-0.05
@@ -876,8 +881,10 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
 
         def mode_chosen(mode: str, each: float) -> None:
             """The child starts at once without stronger iterations (no slices to walk along) or where
-            LAUNCH_AFTER of them, at `each` seconds, would end past the launch's latest time."""
-            if child is None and (mode != "strong" or time.perf_counter() + LAUNCH_AFTER * each > launch_at):
+            LAUNCH_AFTER of them, at `each` seconds, would end past the launch's latest time, or where
+            the search would have less than LAUNCH_MIN_SEARCH seconds after that time."""
+            late = time.perf_counter() + LAUNCH_AFTER * each > launch_at
+            if child is None and (mode != "strong" or late or deadline - launch_at < LAUNCH_MIN_SEARCH):
                 launch(start)
 
         dropped = 0  # plans the feed had no room for
