@@ -131,7 +131,6 @@ def keep_tensor(tensor: np.ndarray) -> None:
             _tensor_pool_bytes[0] += tensor.nbytes
 
 
-
 def release_tensors() -> None:
     """Drop every pooled value tensor (`keep_tensor`)."""
     with _tensor_pool_lock:

@@ -188,7 +188,7 @@ RELINK_SEARCH = 0.55
 #: cars in 5 s the launch at 40 % came after 5-9 iterations and the plans were no cheaper (-150 to
 #: +390, seeds 1-3 twice): there LAUNCH_AFTER of them do not fit and the search starts at once. At
 #: 40 % the 2000 Irish cars' solve in a fresh process (each of `bench/scale.py`'s) was on the edge
-#: of fitting (started at once in 1 of 2 and 3 of 3 runs, plans 90539 median); at 50 % it launched
+#: of fitting (started at once in 1 of 2; the benchmark's three gained nothing, 90539); at 50 % it launched
 #: in 3 of 3, plans 89666-89766 against 90540-90783 at once. On a machine running 1.6 times slower
 #: (Sioux Falls launched 3.8-4.4 s in instead of 2.4-2.6) the 2000 Irish cars' 16 iterations did not
 #: fit in half the time in 1 of 2 solves, and the search started at once as before.
@@ -859,9 +859,10 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         launch_at = time.perf_counter() + LAUNCH_SHARE * remaining
         strong_seen = 0
 
-        def walk(stacks: list[np.ndarray]) -> None:
-            """The cars walked within capacity along the slices: on a warm start the first slices'
-            walk handed to the child (relinking), on a cold start the child launched from a walk."""
+        def slices_done(stacks: list[np.ndarray]) -> None:
+            """After each stronger iteration, the cars walked within capacity along its slices: on a
+            warm start the first slices' walk handed to the child (relinking), on a cold start the
+            child launched from a walk at the best prices once it is due."""
             nonlocal walked, strong_seen
             strong_seen += 1
             if not walked:
@@ -895,7 +896,7 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
 
         try:
             _bound_refinement(eng, best, dual, selfish, deadline, remaining, target_gap,
-                              max_iterations, notes, post=post, on_slices=walk, on_mode=mode_chosen)
+                              max_iterations, notes, post=post, on_slices=slices_done, on_mode=mode_chosen)
             if child is None:  # the stronger iterations ended before the launch (target reached, or no time)
                 launch(start if best.sim is None else best.sim)
             _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)
