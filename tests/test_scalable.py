@@ -333,10 +333,14 @@ def test_parallel_search_inside_a_forked_child(data_dir) -> None:  # type: ignor
 
 def test_warm_start_prices_waiting_per_path_at_once(data_dir) -> None:  # type: ignore[no-untyped-def]
     """A warm solve takes the bound with waiting priced per path at the previous tick's prices before
-    it searches; the stated bound is at least that one, and the schedule is valid."""
+    it searches, with the waited steps the stronger iterations would track: the bound it states is
+    the waited-steps DP's at those prices and that cap (computed here again), above the one 4 waited
+    steps give; the stated bound is at least that one, and the schedule is valid."""
     import re
 
+    from solver_core.lagrange.colgen import waited_lower
     from solver_core.rhc import advance
+    from solver_core.solvers.scalable import WAITED_BOUND_CAP, engine_from_state
 
     p0 = irish(400, seed=3)
     s0, ws = solve_scalable_state(p0, time_limit=4)
@@ -344,11 +348,20 @@ def test_warm_start_prices_waiting_per_path_at_once(data_dir) -> None:  # type: 
     s1 = solve_scalable(p1, time_limit=4, warm_start=ws.shifted(1), target_gap=1e-4)
     _valid(p1, s1)
     note = next(n for n in s1.notes if n.startswith("warm start: waiting priced per path"))
-    early, plain = (float(x) for x in re.findall(r"bound ([\d.]+) \(price iterations ([\d.]+)\)", note)[0])
+    cap, early, plain = re.findall(r"exact to (\d+) waited steps\): bound ([\d.]+) \(price iterations ([\d.]+)\)",
+                                   note)[0]
+    cap, early, plain = int(cap), float(early), float(plain)
     # it lifts the bound of the first price iteration at the same prices (measured 13663 against
-    # 13284-13494; not implied: beyond the 4 waited steps priced exactly, waiting is underpriced)
+    # 13284-13494 at 4 waited steps; not implied: beyond the waited steps priced exactly, waiting is
+    # underpriced)
     assert early > plain
     assert s1.bound is not None and s1.bound >= early - 1e-6 * abs(early)
+    eng, _ = engine_from_state(p1, ws.shifted(1))  # the same prices, the same cars
+    again = waited_lower(eng, cap)
+    four = waited_lower(eng, WAITED_BOUND_CAP)
+    assert again is not None and four is not None
+    assert abs(again - early) <= 0.01  # the note prints two decimals
+    assert cap > WAITED_BOUND_CAP and early > four
 
 
 def test_failed_price_iterations_leave_no_search_child(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]

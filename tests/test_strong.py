@@ -237,6 +237,30 @@ def test_cap_follows_the_longest_wait_the_window_and_the_memory(data_dir, monkey
     assert scalable._final_cap(eng, 2, plan) == 2
 
 
+def test_warm_bound_cap_follows_the_longest_wait_and_the_time_left(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """The warm start's bound at the previous prices tracks 4 waited steps above the incumbent's
+    longest wait (as the stronger iterations would), fewer where its DP would take more than
+    WARM_CAP_SHARE of the time left; else WAITED_BOUND_CAP within WARM_BOUND_SHARE of it, else none."""
+    eng, rows = selfish_engine(congested_sioux_falls())
+    plan = evaluate(eng, rows, np.arange(eng.n_cars))
+    longest = int((eng.w0 + plan.W).max())
+    assert scalable.WAITED_BOUND_CAP < longest < longest + 4 < scalable.STRONG_MAX_CAP
+    dual = scalable._Dual(per_iter=1e-3, per_backward=1e-3)
+    eng.fresh_s_per_byte = 0.0
+    cost = lambda c: scalable._waited_cost(eng, dual, 0, c)  # noqa: E731
+    assert scalable._warm_cap(eng, dual, 0, plan, 100.0) == longest + 4
+    assert scalable._warm_cap(eng, dual, 0, None, 100.0) == scalable.STRONG_MAX_CAP
+    # room in WARM_CAP_SHARE of the time left for `longest` waited steps, not more
+    left = cost(longest) / scalable.WARM_CAP_SHARE * (1 + 1e-9)
+    assert scalable._warm_cap(eng, dual, 0, plan, left) == longest
+    # none above WAITED_BOUND_CAP fits that share, WAITED_BOUND_CAP fits WARM_BOUND_SHARE
+    floor = scalable.WAITED_BOUND_CAP
+    left = cost(floor) / scalable.WARM_BOUND_SHARE * (1 + 1e-9)
+    assert cost(floor + 1) > scalable.WARM_CAP_SHARE * left
+    assert scalable._warm_cap(eng, dual, 0, plan, left) == floor
+    assert scalable._warm_cap(eng, dual, 0, plan, 0.99 * left) is None
+
+
 @pytest.mark.parametrize("make", SMALL_EXACT)
 def test_bound_at_their_best_prices_with_more_waited_steps_is_below_the_optimum(data_dir, make, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """With the stronger iterations held at 2 waited steps, the solver takes the bound again at their

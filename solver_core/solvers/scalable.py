@@ -120,8 +120,17 @@ STRONG_MIN_ITERATIONS = 8
 #: DP at the best prices, from two tensors (Chicago-Sketch at 1000 cars: 245 MB a tensor, whose first
 #: touch costs about 0.5 s on this VM).
 WAITED_MAX_BYTES = 1e9
-#: Waited steps of that single DP, and of the warm start's bound at the previous prices.
+#: Waited steps of that single DP, and the fewest of the warm start's bound at the previous prices.
 WAITED_BOUND_CAP = 4
+#: The warm start's bound at the previous prices tracks the waited steps the stronger iterations would
+#: (4 above the incumbent's longest wait) where its DP takes at most this share of the time left: the
+#: next tick at 1000 cars, the same prices, bounds at 4 / 12 waited steps: Irish 37835 / 39049, 36575 /
+#: 37570, 36901 / 38180 (seeds 1-3), Sioux Falls 39504 / 40414 (0.07 s more); Chicago-Sketch 27730 at
+#: both (its waits are short, and its DP 0.47 s at 4 and 1.3 s at 9: a larger share would take that).
+WARM_CAP_SHARE = 0.1
+#: Where none above WAITED_BOUND_CAP fits that share, the bound at WAITED_BOUND_CAP is taken if it
+#: takes at most this share of the time left.
+WARM_BOUND_SHARE = 0.25
 #: Up to this many cars the last INTEGER_SHARE of the stronger iterations' window chooses one of the
 #: plans they generated per car (a MIP over them, the incumbent and the selfish plan as they start;
 #: beyond a few hundred cars HiGHS finds no usable choice in seconds).
@@ -458,21 +467,36 @@ def _strong_cost(eng: Engine, dual: _Dual, cap: int, *, fresh: bool = True) -> f
 def _warm_waited_bound(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_gap: float,
                        notes: list[str]) -> None:
     """On a warm start the previous tick's prices are good from the start: the bound with waiting
-    priced per path is taken at them at once (where it takes at most a quarter of the time left), so a
-    warm solve can stop as soon as its plan is within the target."""
-    if (_gap(best) <= target_gap
-            or _waited_cost(eng, dual, _scratch_fresh(eng)) > 0.25 * (deadline - time.perf_counter())):
+    priced per path is taken at them at once (`_warm_cap`: where it fits a share of the time left), so
+    a warm solve can stop as soon as its plan is within the target."""
+    if _gap(best) <= target_gap:
         return
-    lower = waited_lower(eng, WAITED_BOUND_CAP, deadline)
+    fresh = _scratch_fresh(eng)
+    cap = _warm_cap(eng, dual, fresh, best.sim, deadline - time.perf_counter())
+    if cap is None:
+        return
+    lower = waited_lower(eng, cap, deadline)
     eng.backward()  # the engine's own tensors again (the pending step's walk reads them)
     if lower is None:
         notes.append("warm start: waiting priced per path at the previous prices abandoned (it would end past "
                      "the deadline)")
         return
-    notes.append(f"warm start: waiting priced per path at the previous prices: bound {lower:.2f} "
-                 f"(price iterations {dual.lower:.2f})")
+    notes.append(f"warm start: waiting priced per path at the previous prices (exact to {cap} waited steps): "
+                 f"bound {lower:.2f} (price iterations {dual.lower:.2f})")
     if lower > best.lower:
         best.set_lower(lower, (eng.mu.copy(), eng.lam.copy(), [p.copy() for p in eng.pi]))
+
+
+def _warm_cap(eng: Engine, dual: _Dual, fresh_tensors: int, plan: SimResult | None, left: float) -> int | None:
+    """Waited steps of the warm start's bound with `left` seconds to go: 4 above the longest wait in
+    `plan` (the incumbent), up to STRONG_MAX_CAP, fewer where its DP would take more than
+    WARM_CAP_SHARE of them; WAITED_BOUND_CAP where none above it fits, if its DP takes at most
+    WARM_BOUND_SHARE (else None). Its memory is two tensors at any cap (`colgen.waited_lower`)."""
+    longest = STRONG_MAX_CAP if plan is None else int((eng.w0 + plan.W).max(initial=0)) + 4
+    cap = min(STRONG_MAX_CAP, max(WAITED_BOUND_CAP, longest))
+    while cap > WAITED_BOUND_CAP and _waited_cost(eng, dual, fresh_tensors, cap) > WARM_CAP_SHARE * left:
+        cap -= 1
+    return cap if _waited_cost(eng, dual, fresh_tensors, cap) <= WARM_BOUND_SHARE * left else None
 
 
 def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult, dual_end: float,
