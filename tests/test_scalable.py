@@ -173,6 +173,63 @@ def test_ruin_and_recreate_leaves_the_group_search_local_optimum() -> None:
     assert s.objective < local.cost - 1.0
 
 
+def test_long_wait_ruin_takes_a_waiting_car_and_those_holding_its_plugs() -> None:
+    """The targeted ruin draws a car that waits (never one that does not), and with it only cars that
+    charge at the station where it waits most during its waits there; the long waiter comes first.
+    From the first-come-first-served plan, ruin and recreate with these ruins improves it too."""
+    import time
+
+    from solver_core.lagrange.core import K_CHARGE, K_WAIT
+    from solver_core.lagrange.improve import plan_rows
+    from solver_core.lagrange.waited import long_wait_ruin, ruin_recreate
+
+    _, eng, start = _two_plugs_four_cars()
+    rows = plan_rows(start)
+    waits = eng.w0 + start.W
+    assert (waits == 0).any() and (waits > 0).any()
+    drawn = 0
+    for seed in range(40):
+        order = long_wait_ruin(eng, rows, start.W, np.random.default_rng(seed), max_cars=4)
+        if order is None:
+            continue
+        drawn += 1
+        a, others = int(order[0]), order[1:]
+        assert waits[a] > 0 and 1 <= others.size <= 3 and a not in others and np.unique(order).size == order.size
+        mine = rows[(rows[:, 0] == a) & (rows[:, 2] == K_WAIT)]
+        nodes, counts = np.unique(mine[:, 4], return_counts=True)
+        station = nodes[np.argmax(counts)]
+        steps = mine[mine[:, 4] == station, 1]
+        charging = rows[(rows[:, 2] == K_CHARGE) & (rows[:, 4] == station) & np.isin(rows[:, 1], steps)]
+        assert set(others.tolist()) <= set(charging[:, 0].tolist())
+    assert drawn > 0
+    assert long_wait_ruin(eng, rows, start.W, np.random.default_rng(0), max_cars=1) is None  # no room for a holder
+    none_wait = np.zeros_like(start.W)
+    if not (eng.w0 > 0).any():
+        assert long_wait_ruin(eng, rows, none_wait, np.random.default_rng(0), max_cars=4) is None
+    out, moves = ruin_recreate(eng, start, time.perf_counter() + 5, seed=0, targeted=True)
+    assert moves >= 1 and out.cost < start.cost - 1.0 and (out.U - eng.S_all[:, None]).max() <= 0
+
+
+def test_ruin_and_recreate_is_not_starved_by_plans_that_keep_coming(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Once the sweeps have converged, a feed with a plan always waiting (as the price iterations post
+    one every few tenths of a second at 1000 cars) still leaves ruin and recreate its stretches: it
+    had yielded to every plan that came and made no move in 20 s solves."""
+    import time
+
+    from solver_core.lagrange.improve import evaluate, improve, plan_rows
+    from solver_core.solvers import scalable
+
+    monkeypatch.setattr(scalable, "LNS_STRETCH", 0.3)
+    _, eng, start = _two_plugs_four_cars()
+    local, _ = improve(eng, start, time.perf_counter() + 30, batch=8)  # the group search is stuck here
+    rows = plan_rows(local)
+    out = scalable._search(eng, local, time.perf_counter() + 3.0, lambda plan: False, last=True,
+                           plans=lambda: [rows.copy()], ready=lambda: True)
+    assert out.lns_moves >= 1
+    found = evaluate(eng, out.rows, np.arange(eng.n_cars))
+    assert found.cost < local.cost - 1.0 and (found.U - eng.S_all[:, None]).max() <= 0
+
+
 def test_search_steps_are_judged_by_the_last_steps_time_across_calls() -> None:
     """A search call given a clock whose last step took longer than the time left starts no step (a
     call's first step had started whatever the time left, and the search child overran its deadline);

@@ -182,15 +182,42 @@ def _reinsert(eng: Engine, cur: SimResult, rows: np.ndarray, order: np.ndarray,
     return others, np.concatenate(kept)
 
 
+def long_wait_ruin(eng: Engine, rows: np.ndarray, W: np.ndarray, rng: np.random.Generator,
+                   max_cars: int) -> np.ndarray | None:
+    """A ruin that can shorten a long wait: a car drawn with odds its squared waiting steps (what the
+    quadratic waiting cost weighs), then 1 to `max_cars` - 1 of the cars that charge at the station
+    where it waits most while it waits there; the long waiter is put back first (it may take their
+    plugs, and they queue or go elsewhere). None where the drawn car holds no one up."""
+    waited = (eng.w0 + W).astype(float) ** 2
+    if not waited.sum() > 0:
+        return None
+    a = int(rng.choice(eng.n_cars, p=waited / waited.sum()))
+    waits = rows[(rows[:, 0] == a) & (rows[:, 2] == K_WAIT)]
+    if waits.size == 0:  # waited only before the horizon (W0)
+        return None
+    nodes, counts = np.unique(waits[:, 4], return_counts=True)
+    station = nodes[np.argmax(counts)]
+    steps = waits[waits[:, 4] == station, 1]
+    holding = rows[(rows[:, 2] == K_CHARGE) & (rows[:, 4] == station) & np.isin(rows[:, 1], steps)]
+    holders = np.unique(holding[holding[:, 0] != a, 0])
+    if holders.size == 0 or max_cars < 2:
+        return None
+    pick = rng.choice(holders, size=int(rng.integers(1, min(max_cars - 1, holders.size) + 1)), replace=False)
+    return np.concatenate([[a], rng.permutation(pick)]).astype(np.int64)
+
+
 def ruin_recreate(eng: Engine, plan: SimResult, deadline: float, *, seed: int = 0, max_cars: int = 4,
-                  enough: Callable[[SimResult], bool] = never, clock: StepClock | None = None
-                  ) -> tuple[SimResult, int]:
-    """Large-neighbourhood search: take 1 to `max_cars` cars that charge or wait at one station
-    (drawn at random, seeded), put them back one by one in a random order by their waited DP, keep
-    the result if the true aggregate cost falls and every station stays within capacity; until
-    `deadline` (no move is started that would end past it, judged by the last one's time) or
-    `enough(plan)` (shown the current plan before each move) says stop; `clock`: the last move's time,
-    kept across calls. Returns (plan, accepted moves)."""
+                  enough: Callable[[SimResult], bool] = never, clock: StepClock | None = None,
+                  targeted: bool = True) -> tuple[SimResult, int]:
+    """Large-neighbourhood search: take 1 to `max_cars` cars and put them back one by one by their
+    waited DP, keep the result if the true aggregate cost falls and every station stays within
+    capacity; until `deadline` (no move is started that would end past it, judged by the last one's
+    time) or `enough(plan)` (shown the current plan before each move) says stop; `clock`: the last
+    move's time, kept across calls. Returns (plan, accepted moves). The cars are, where `targeted`,
+    a long waiter and cars that hold the plugs it waits for (`long_wait_ruin`), else (and where that
+    finds none) cars that charge or wait at one station, drawn at random and put back in a random
+    order (seeded). From a converged 4 s search at 1000 cars, 3 s: Irish 172 / 271 / 153 saved
+    (seeds 1-3) against 19 / 35 / 27 by the random ruins alone, Sioux Falls 93 against 47."""
     rng = np.random.default_rng(seed)
     rows = plan_rows(plan)
     cur = evaluate(eng, rows, np.arange(eng.n_cars))
@@ -199,14 +226,17 @@ def ruin_recreate(eng: Engine, plan: SimResult, deadline: float, *, seed: int = 
     clock = StepClock() if clock is None else clock
     while clock.fits(deadline) and not enough(cur):
         started = time.perf_counter()
-        at_station = at_stations(eng, rows)
-        if not at_station.any():
-            break
-        st = rng.choice(np.unique(rows[at_station, 4]))
-        users = np.unique(rows[at_station & (rows[:, 4] == st), 0])
-        pick = rng.choice(users, size=int(rng.integers(1, min(max_cars, users.size) + 1)), replace=False)
+        order = long_wait_ruin(eng, rows, cur.W, rng, max_cars) if targeted else None
+        if order is None:
+            at_station = at_stations(eng, rows)
+            if not at_station.any():
+                break
+            st = rng.choice(np.unique(rows[at_station, 4]))
+            users = np.unique(rows[at_station & (rows[:, 4] == st), 0])
+            pick = rng.choice(users, size=int(rng.integers(1, min(max_cars, users.size) + 1)), replace=False)
+            order = rng.permutation(pick)
         cap = min(WAIT_CAP, int(cur.W.max(initial=0) + eng.w0.max(initial=0)) + 4)
-        cand, cand_rows = _reinsert(eng, cur, rows, rng.permutation(pick), cap)
+        cand, cand_rows = _reinsert(eng, cur, rows, order, cap)
         if cand.cost < cur.cost - 1e-9 * max(1.0, abs(cur.cost)) and (cand.U - cap_ok).max(initial=0) <= 0:
             rows = cand_rows
             cand.decisions = [tuple(rows.T.copy())]

@@ -83,6 +83,12 @@ MIP_RETRY_GROWTH = 2.0
 #: station and destination sweeps saved per second: while they still save much more than a round can
 #: (Irish 1000 cars, seed 1: sweeps 580 then 165 a second, a round from an early pool 39 a second).
 MIP_TRIAL_SLOWDOWN = 1.0 / 3.0
+#: Once the sweeps have converged, ruin and recreate (`waited.ruin_recreate`) runs at least this long
+#: (or as long as the last round of MIPs took) before plans that came are pooled, and a round of MIPs
+#: over them follows only where the last one saved as much per second or the pool has grown
+#: MIP_RETRY_GROWTH times: it had yielded to every plan that came, every 0.2 s at 1000 Irish cars, and
+#: made no move in 20 s solves, where its ruins at long waits save 50-90 a second.
+LNS_STRETCH = 0.5
 #: Part of the price share given to price iterations on the relaxation with waiting priced per path
 #: (`lagrange.strong`); the first part goes to the price iterations with a shared waiting price,
 #: which are 5-25 times cheaper and reach the target alone on light loads (Irish 10 / 100 cars: 1.0
@@ -733,8 +739,8 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
             # for as long as the sweeps took (a trial: MIP_TRIAL of that)
             tried_at = pool.size if trial else tried_at
             searched, mip_rate = mip_round(searched, sweeps_s * (MIP_TRIAL if trial else 1.0))
-        if searched.cost >= entered and fresh == 0:
-            break
+        if sweeps_rate <= 0.0 or (searched.cost >= entered and fresh == 0):
+            break  # the sweeps converged: ruin and recreate and rounds of MIPs from here (below)
     n_lns = 0
     if not last:
         return SearchOutcome(plan_rows(searched), n_acc, n_mip, n_lns, pool.size, relinked)
@@ -743,19 +749,32 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
     # the last move's time, across the calls; until one is timed, a group re-plan's (the first call's
     # first move had started whatever the time left: 0.02 s before the deadline at Chicago-Sketch)
     moves_clock = StepClock(replans.last)
+    lns_rate = 0.0  # cost saved per second by the last stretch of ruin and recreate
+    mip_at = tried_at  # the pool's size at the last round of MIPs
+    stretch = LNS_STRETCH
     while not enough(searched) and time.perf_counter() < until:
-        # ruin and recreate until plans come (or the second plan), then a round of MIPs over them
+        # ruin and recreate for at least `stretch`, then until plans come (or the second plan); a round
+        # of MIPs over them where the last one saved as much per second or the pool has grown since
+        started, before = time.perf_counter(), searched.cost
+        yield_at = started + stretch
         searched, gained = ruin_recreate(eng, searched, until, seed=eng.n_cars + moves,
-                                         enough=lambda plan: enough(plan) or pending() or second_due(),
+                                         enough=lambda plan, until_yield=yield_at: (
+                                             enough(plan) or second_due()
+                                             or (time.perf_counter() >= until_yield and pending())),
                                          clock=moves_clock)
         n_lns += gained
         moves += 1
+        lns_rate = (before - searched.cost) / max(time.perf_counter() - started, 1e-9)
         if second_due():
             searched = relink(searched)
             continue
-        if not (pending() or backlog) or not fed():
-            break
-        searched, _ = mip_round(searched, until - time.perf_counter())
+        if not (pending() or backlog):
+            break  # the deadline, the target, or no car left to move
+        fed()
+        if pool.size and (mip_rate >= lns_rate or pool.size >= MIP_RETRY_GROWTH * mip_at):
+            mip_started, mip_at = time.perf_counter(), pool.size
+            searched, mip_rate = mip_round(searched, until - mip_started)
+            stretch = max(LNS_STRETCH, time.perf_counter() - mip_started)
     return SearchOutcome(plan_rows(searched), n_acc, n_mip, n_lns, pool.size, relinked)
 
 
