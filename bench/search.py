@@ -21,6 +21,12 @@ plan is dearer than the selfish one's first sweep, but the search from it ends c
     .venv/bin/python bench/search.py --networks irish --cars 1000 --seconds 4 --seeds 1 2 3 --wait-ahead 0 6
     .venv/bin/python bench/search.py --cars 1000 --seconds 3 --seeds 1 --wait-ahead 6 --walk-after 5 9 16
     .venv/bin/python bench/search.py --cars 1000 --seconds 4 --seeds 1 2 --wait-ahead 6 --walk-after 6 12 --walk-cap 4
+
+With `--ruins S`, ruin and recreate then runs S seconds from the plan of the whole search, once with
+its ruins at long waits (`waited.long_wait_ruin`, the solver's) and once with random ruins only, and
+a second table gives the cost each reaches (docs/scalable.md):
+
+    .venv/bin/python bench/search.py --networks irish sioux_falls --cars 1000 --seconds 4 --wait-ahead 6 --ruins 3
 """
 
 from __future__ import annotations
@@ -41,7 +47,7 @@ from solver_core.lagrange.core import Engine, SimResult  # noqa: E402
 from solver_core.lagrange.improve import evaluate, never, plan_rows  # noqa: E402
 from solver_core.lagrange.kernels import warm_up  # noqa: E402
 from solver_core.lagrange.strong import slice_stacks, strong_prices  # noqa: E402
-from solver_core.lagrange.waited import capacity_walk  # noqa: E402
+from solver_core.lagrange.waited import capacity_walk, ruin_recreate  # noqa: E402
 from solver_core.scenarios import SCENARIOS  # noqa: E402
 from solver_core.solvers.common import split_cars  # noqa: E402
 from solver_core.solvers.scalable import _init_prices_from, _search  # noqa: E402
@@ -84,12 +90,15 @@ def main(argv: list[str] | None = None) -> int:
                     help="also start from the stronger price iterations' plan after this many of them")
     ap.add_argument("--walk-cap", type=int, default=WALK_CAP,
                     help="waited steps of the stronger iterations behind the walk")
+    ap.add_argument("--ruins", type=float, default=0.0,
+                    help="then this many seconds of ruin and recreate, at long waits and at random")
     args = ap.parse_args(argv)
     warm_up()
     print(f"| network | cars | seed | wait ahead | start | start cost | cost in {args.seconds / 2:g} s "
           f"| cost in {args.seconds:g} s | waiting car-steps |")
     print("|---|---|---|---|---|---|---|---|---|")
     default = improve_module.WAIT_AHEAD
+    ruined: list[str] = []
     try:
         for network in args.networks:
             for n in args.cars:
@@ -111,9 +120,27 @@ def main(argv: list[str] | None = None) -> int:
                             whole = search(eng, start, args.seconds)
                             print(f"| {network} | {eng.n_cars} | {seed} | {ahead:g} | {label} | {start.cost:.0f} | "
                                   f"{half.cost:.0f} | {whole.cost:.0f} | {int(whole.W.sum())} |", flush=True)
+                            if args.ruins > 0:
+                                ruined.append(ruins_row(eng, whole, args.ruins, f"| {network} | {eng.n_cars} | "
+                                                        f"{seed} | {ahead:g} | {label} |"))
     finally:
         improve_module.WAIT_AHEAD = default
+    if ruined:
+        print(f"\n| network | cars | seed | wait ahead | start | searched | {args.ruins:g} s of ruins at long waits "
+              f"(moves) | {args.ruins:g} s of random ruins (moves) |")
+        print("|---|---|---|---|---|---|---|---|")
+        print("\n".join(ruined))
     return 0
+
+
+def ruins_row(eng: Engine, plan: SimResult, seconds: float, head: str) -> str:
+    """A table row: the cost ruin and recreate reaches from `plan` in `seconds` with its ruins at long
+    waits and with random ruins only (the same seed), and the moves each accepted."""
+    cells = []
+    for targeted in (True, False):
+        found, moves = ruin_recreate(eng, plan, time.perf_counter() + seconds, seed=1, targeted=targeted)
+        cells.append(f"{found.cost:.0f} ({moves})")
+    return f"{head} {plan.cost:.0f} | {cells[0]} | {cells[1]} |"
 
 
 if __name__ == "__main__":
