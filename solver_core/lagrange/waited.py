@@ -216,8 +216,9 @@ def ruin_recreate(eng: Engine, plan: SimResult, deadline: float, *, seed: int = 
     move's time, kept across calls. Returns (plan, accepted moves). The cars are, where `targeted`,
     a long waiter and cars that hold the plugs it waits for (`long_wait_ruin`), else (and where that
     finds none) cars that charge or wait at one station, drawn at random and put back in a random
-    order (seeded). From a converged 4 s search at 1000 cars, 3 s: Irish 172 / 271 / 153 saved
-    (seeds 1-3) against 19 / 35 / 27 by the random ruins alone, Sioux Falls 93 against 47."""
+    order (seeded). From a 4 s search at 1000 cars, 3 s (`bench/search.py --ruins 3`, seeds 1-3):
+    Irish 95 / 175 / 85 saved against 20 / 45 / 23 by random ruins alone, Sioux Falls 133 / 99 / 74
+    against 74 / 73 / 48."""
     rng = np.random.default_rng(seed)
     rows = plan_rows(plan)
     cur = evaluate(eng, rows, np.arange(eng.n_cars))
