@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
 import os
 import resource
 import statistics
@@ -31,6 +30,7 @@ from tqdm import tqdm
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.ticks import next_tick  # noqa: E402
 from solver_core.check import check_schedule  # noqa: E402
 from solver_core.deadline import DeadlineExceeded, call_with_deadline  # noqa: E402
 from solver_core.lagrange.kernels import warm_up  # noqa: E402
@@ -94,16 +94,12 @@ def run(solver: str, problem: Problem, time_limit: float, repeats: int, hard: fl
 def warm_measure(network: str, n_cars: int, seed: int, time_limit: float, repeats: int) -> dict[str, Any]:
     """Cold vs warm solve of the next tick (advanced one step, 2 % more cars): the cold solve runs its
     budget; the warm one stops as soon as it certifies the cold solve's gap (time to equal quality)."""
-    from solver_core.rhc import advance
     from solver_core.solvers.scalable import solve_scalable, solve_scalable_state
 
     gen = SCENARIOS[network]
     p0 = gen(n_cars, seed)
     s0, ws = solve_scalable_state(p0, time_limit=time_limit)
-    p1 = advance(p0, s0, 1)
-    extra = gen(max(1, n_cars // 50), seed + 7919).cars
-    new = tuple(dataclasses.replace(c, id=f"new-{c.id}") for c in extra)
-    p1 = dataclasses.replace(p1, cars=tuple(p1.cars) + new)
+    p1 = next_tick(gen, p0, s0, n_cars, seed)
     cold, warm = [], []
     for _ in range(repeats):
         t = time.perf_counter()

@@ -129,10 +129,11 @@ WAITED_MAX_BYTES = 1e9
 #: Waited steps of that single DP, and the fewest of the warm start's bound at the previous prices.
 WAITED_BOUND_CAP = 4
 #: The warm start's bound at the previous prices tracks the waited steps the stronger iterations would
-#: (4 above the incumbent's longest wait) where its DP takes at most this share of the time left: the
-#: next tick at 1000 cars, the same prices, bounds at 4 / 12 waited steps: Irish 37835 / 39049, 36575 /
-#: 37570, 36901 / 38180 (seeds 1-3), Sioux Falls 39504 / 40414 (0.07 s more); Chicago-Sketch 27730 at
-#: both (its waits are short, and its DP 0.47 s at 4 and 1.3 s at 9: a larger share would take that).
+#: (4 above the incumbent's longest wait) where its DP takes at most this share of the time left
+#: (`bench/warm_bound.py`, the next tick at 1000 cars, the same prices, 4 against 12 waited steps:
+#: Irish 37735 / 36106 / 37073 against 38975 / 37643 / 37930, seeds 1-3, 0.09-0.13 s more; Sioux
+#: Falls 39738 / 39184 / 38851 against 40477 / 40461 / 39744; Chicago-Sketch equal, its waits short and
+#: its DP 0.47-0.74 s at 4, 1.1-1.7 s at 12: a larger share would take that for nothing).
 WARM_CAP_SHARE = 0.1
 #: Where none above WAITED_BOUND_CAP fits that share, the bound at WAITED_BOUND_CAP is taken if it
 #: takes at most this share of the time left.
