@@ -151,6 +151,36 @@ def test_kernel_matches_numpy_reference(data_dir, make, dtype, slabs, monkeypatc
     assert eng.waited_values(3, keep=False, deadline=0.0) is None  # past its deadline after the first pass
 
 
+def test_waited_values_judge_the_deadline_by_the_passes_mean_time(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The waited-steps DP gives up only where the passes left, at the mean time of those so far,
+    would end past its deadline: one slow pass among fast ones does not abandon it (by the last pass's
+    time alone, one slow pass of 16 had abandoned a bound with time enough left); passes that are slow
+    throughout do."""
+    import solver_core.lagrange.core as core_module
+
+    eng = _engine(irish(40, seed=2), np.float32, seed=1)
+    assert len(eng.blocks) == 1
+    cap = 7  # 8 passes
+
+    class Clock:
+        """Each pass (two readings: its start, its end) takes 1 s, the third 4 s."""
+
+        def __init__(self, lengths: list[float]) -> None:
+            self.readings, t = [], 0.0
+            for d in lengths:
+                self.readings += [t, t + d]
+                t += d
+
+        def perf_counter(self) -> float:
+            return self.readings.pop(0)
+
+    monkeypatch.setattr(core_module, "time", Clock([1.0, 1.0, 4.0] + [1.0] * 5))
+    # after the third pass: 6 s gone, 5 left at the mean 2 s: 16 <= 16.5 (at the last pass's 4 s: 26)
+    assert eng.waited_values(cap, keep=False, deadline=16.5) is not None
+    monkeypatch.setattr(core_module, "time", Clock([4.0] * 8))
+    assert eng.waited_values(cap, keep=False, deadline=16.5) is None  # 4 + 7 x 4 = 32 > 16.5
+
+
 def test_first_steps_are_the_fewest_driving_steps(data_dir) -> None:  # type: ignore[no-untyped-def]
     """An engine over one car: its start node from its start step, each other node no earlier than
     the car can drive there (checked against networkx's shortest paths over the step counts)."""

@@ -455,8 +455,10 @@ class Engine:
         Without `keep` (a bound alone) two tensors are used in turn: the blocks' own V, overwritten
         (run `backward` before using them again), and one fresh, or `scratch[b]` (INF-filled, of V's
         shape: memory already touched costs no first touch here). With `deadline`: None as soon as the
-        passes left, each at the time the last one took (its allocation included: the first touch of
-        fresh memory can cost more than the pass), would end past it. `into`: the slices of an earlier
+        passes left, each at the mean time of those so far (their allocation included: the first touch
+        of fresh memory can cost more than the pass), would end past it. By the last pass's time alone,
+        one slow pass of 16 abandoned the bound at the stronger iterations' best prices with 0.20 s
+        left for a DP of 0.17-0.19 s (2 of 8 solves at 1000 Irish cars). `into`: the slices of an earlier
         call with the same `cap`, written over instead of filled anew (the states a pass skips are
         unreachable from every car's start, so what they held before is never used).
         Slice s skips the first max(0, s - W) steps after each node's first step as well (W: the most
@@ -471,6 +473,7 @@ class Engine:
         values = self.entry_cost(self.mu)
         kept: list[np.ndarray] = []
         passes_left = (cap + 1) * len(self.blocks)
+        passes_done, passes_s = 0, 0.0  # the passes so far and their seconds (the deadline's estimate)
         for b, blk in enumerate(self.blocks):
             chc = (blk.cc + lam_ch[:, :, None]).astype(f)
             cs = self._cars_of_block[b]
@@ -502,7 +505,8 @@ class Engine:
                 values[m] += self.start_values(b, m, out)
                 passes_left -= 1
                 now = time.perf_counter()
-                if deadline is not None and passes_left and now + passes_left * (now - started) > deadline:
+                passes_done, passes_s = passes_done + 1, passes_s + now - started
+                if deadline is not None and passes_left and now + passes_left * passes_s / passes_done > deadline:
                     return None
         if tail is not None:
             # `lower_bound`'s rounding margin is a share of |value| and must stay that of the DP's own
