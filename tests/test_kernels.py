@@ -163,7 +163,7 @@ def test_waited_values_judge_the_deadline_by_the_passes_mean_time(data_dir, monk
     cap = 7  # 8 passes
 
     class Clock:
-        """Each pass (two readings: its start, its end) takes 1 s, the third 4 s."""
+        """Each pass (two readings: its start, its end) takes the next of `lengths` seconds."""
 
         def __init__(self, lengths: list[float]) -> None:
             self.readings, t = [], 0.0

@@ -203,9 +203,8 @@ def test_long_wait_ruin_takes_a_waiting_car_and_those_holding_its_plugs() -> Non
         assert set(others.tolist()) <= set(charging[:, 0].tolist())
     assert drawn > 0
     assert long_wait_ruin(eng, rows, start.W, np.random.default_rng(0), max_cars=1) is None  # no room for a holder
-    none_wait = np.zeros_like(start.W)
-    if not (eng.w0 > 0).any():
-        assert long_wait_ruin(eng, rows, none_wait, np.random.default_rng(0), max_cars=4) is None
+    assert not (eng.w0 > 0).any()  # so with no waits in the horizon no one waits at all
+    assert long_wait_ruin(eng, rows, np.zeros_like(start.W), np.random.default_rng(0), max_cars=4) is None
     out, moves = ruin_recreate(eng, start, time.perf_counter() + 5, seed=0, targeted=True)
     assert moves >= 1 and out.cost < start.cost - 1.0 and (out.U - eng.S_all[:, None]).max() <= 0
 

@@ -189,7 +189,7 @@ def long_wait_ruin(eng: Engine, rows: np.ndarray, W: np.ndarray, rng: np.random.
     where it waits most while it waits there; the long waiter is put back first (it may take their
     plugs, and they queue or go elsewhere). None where the drawn car holds no one up."""
     waited = (eng.w0 + W).astype(float) ** 2
-    if not waited.sum() > 0:
+    if max_cars < 2 or not waited.sum() > 0:  # no room for a holder, or no one waits
         return None
     a = int(rng.choice(eng.n_cars, p=waited / waited.sum()))
     waits = rows[(rows[:, 0] == a) & (rows[:, 2] == K_WAIT)]
@@ -200,7 +200,7 @@ def long_wait_ruin(eng: Engine, rows: np.ndarray, W: np.ndarray, rng: np.random.
     steps = waits[waits[:, 4] == station, 1]
     holding = rows[(rows[:, 2] == K_CHARGE) & (rows[:, 4] == station) & np.isin(rows[:, 1], steps)]
     holders = np.unique(holding[holding[:, 0] != a, 0])
-    if holders.size == 0 or max_cars < 2:
+    if holders.size == 0:
         return None
     pick = rng.choice(holders, size=int(rng.integers(1, min(max_cars - 1, holders.size) + 1)), replace=False)
     return np.concatenate([[a], rng.permutation(pick)]).astype(np.int64)

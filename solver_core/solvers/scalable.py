@@ -449,12 +449,16 @@ def _strong_cap(eng: Engine, dual: _Dual, window: float, plan: SimResult | None)
     return cap
 
 
-def _cap_top(eng: Engine, plan: SimResult | None) -> int:
+def _cap_wanted(eng: Engine, plan: SimResult | None) -> int:
     """The most waited steps worth tracking: 4 above the longest wait in `plan` (the incumbent; without
-    one STRONG_MAX_CAP), within STRONG_MIN_CAP to STRONG_MAX_CAP, and no more than WAITED_MAX_BYTES
-    holds (cap + 1 value tensors)."""
+    one STRONG_MAX_CAP), within STRONG_MIN_CAP to STRONG_MAX_CAP."""
     longest = STRONG_MAX_CAP if plan is None else int((eng.w0 + plan.W).max(initial=0)) + 4
-    return min(STRONG_MAX_CAP, max(STRONG_MIN_CAP, longest), int(WAITED_MAX_BYTES // max(1, eng.tensor_bytes)) - 1)
+    return min(STRONG_MAX_CAP, max(STRONG_MIN_CAP, longest))
+
+
+def _cap_top(eng: Engine, plan: SimResult | None) -> int:
+    """`_cap_wanted`, but no more than WAITED_MAX_BYTES holds (cap + 1 value tensors)."""
+    return min(_cap_wanted(eng, plan), int(WAITED_MAX_BYTES // max(1, eng.tensor_bytes)) - 1)
 
 
 def _final_cap(eng: Engine, cap: int, plan: SimResult | None) -> int:
@@ -495,12 +499,11 @@ def _warm_waited_bound(eng: Engine, best: _Best, dual: _Dual, deadline: float, t
 
 
 def _warm_cap(eng: Engine, dual: _Dual, fresh_tensors: int, plan: SimResult | None, left: float) -> int | None:
-    """Waited steps of the warm start's bound with `left` seconds to go: 4 above the longest wait in
-    `plan` (the incumbent), up to STRONG_MAX_CAP, fewer where its DP would take more than
-    WARM_CAP_SHARE of them; WAITED_BOUND_CAP where none above it fits, if its DP takes at most
-    WARM_BOUND_SHARE (else None). Its memory is two tensors at any cap (`colgen.waited_lower`)."""
-    longest = STRONG_MAX_CAP if plan is None else int((eng.w0 + plan.W).max(initial=0)) + 4
-    cap = min(STRONG_MAX_CAP, max(WAITED_BOUND_CAP, longest))
+    """Waited steps of the warm start's bound with `left` seconds to go: `_cap_wanted` (its memory is
+    two tensors at any cap, `colgen.waited_lower`, so WAITED_MAX_BYTES does not bind), fewer where its
+    DP would take more than WARM_CAP_SHARE of them; WAITED_BOUND_CAP where none above it fits, if its
+    DP takes at most WARM_BOUND_SHARE (else None)."""
+    cap = max(WAITED_BOUND_CAP, _cap_wanted(eng, plan))
     while cap > WAITED_BOUND_CAP and _waited_cost(eng, dual, fresh_tensors, cap) > WARM_CAP_SHARE * left:
         cap -= 1
     return cap if _waited_cost(eng, dual, fresh_tensors, cap) <= WARM_BOUND_SHARE * left else None
@@ -725,7 +728,7 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
         if second_due():
             searched = relink(searched)
             continue
-        fresh = fed()
+        fed()
         started, entered = time.perf_counter(), searched.cost
         for by_station in (True, False):  # a second plan that comes ends the sweep
             searched, more = improve(eng, searched, until, batch=SEARCH_BATCH,
@@ -740,7 +743,7 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
             # for as long as the sweeps took (a trial: MIP_TRIAL of that)
             tried_at = pool.size if trial else tried_at
             searched, mip_rate = mip_round(searched, sweeps_s * (MIP_TRIAL if trial else 1.0))
-        if sweeps_rate <= 0.0 or (searched.cost >= entered and fresh == 0):
+        if sweeps_rate <= 0.0:
             break  # the sweeps converged: ruin and recreate and rounds of MIPs from here (below)
     n_lns = 0
     if not last:
@@ -750,7 +753,6 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
     # the last move's time, across the calls; until one is timed, a group re-plan's (the first call's
     # first move had started whatever the time left: 0.02 s before the deadline at Chicago-Sketch)
     moves_clock = StepClock(replans.last)
-    lns_rate = 0.0  # cost saved per second by the last stretch of ruin and recreate
     mip_at = tried_at  # the pool's size at the last round of MIPs
     stretch = LNS_STRETCH
     while not enough(searched) and time.perf_counter() < until:
@@ -765,7 +767,7 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
                                          clock=moves_clock)
         n_lns += gained
         moves += 1
-        lns_rate = (before - searched.cost) / max(time.perf_counter() - started, 1e-9)
+        lns_rate = (before - searched.cost) / max(time.perf_counter() - started, 1e-9)  # saved per second
         if second_due():
             searched = relink(searched)
             continue
