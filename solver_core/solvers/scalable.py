@@ -319,12 +319,37 @@ class _Best:
 
 def _init_prices_from(eng: Engine, sim: SimResult) -> None:
     """Prices that make the plan `sim` look locally consistent: congestion at the marginal cost of the
-    observed flows, stations at +-C by the side of rho*S they are on (and above it when full)."""
+    observed flows, stations at +-C by the side of rho*S they are on (and above it when full), plus,
+    where a full station has cars waiting, what a plug-step there is worth to them (`queue_prices`)."""
     if eng.w_cong > 0:
         eng.mu = eng.w_cong * np.maximum(2.0 * sim.v, 1.0)
     if eng.st_all.size:
         target = eng.rho * eng.S_all[:, None]
-        eng.lam = np.where(target < sim.U, eng.C, np.where(target > sim.U, -eng.C, 0.0))
+        eng.lam = np.where(target < sim.U, eng.C, np.where(target > sim.U, -eng.C, 0.0)) + queue_prices(eng, sim)
+
+
+def queue_prices(eng: Engine, sim: SimResult) -> np.ndarray:
+    """Per (station, step), shaped as `eng.lam`: where the station is full in the plan `sim` and cars
+    wait there, the waiting increment w_wait*(2W+1) at those cars' mean waited steps W (their whole
+    trip's, W0 included), the waiting a plug-step there would spare the queue's next car; 0 elsewhere.
+    The stronger price iterations' station prices, the block of prices that converges slowest, start
+    nearer where they end: after 10 / 15 / 20 of them at 12 waited steps from the selfish plan (Irish
+    1000 cars, seeds 1-3) bounds 110-432 / 152-237 / 153-194 higher; in 5 s solves, five of each seed,
+    +31 / +2 / +195 on average, the solves' timing noise on top (docs/scalable.md)."""
+    out = np.zeros((eng.st_all.size, eng.H))
+    if eng.w_wait <= 0 or not eng.st_all.size or not sim.decisions:
+        return out
+    car, k, kind, node = (np.concatenate([d[i] for d in sim.decisions]) for i in (0, 1, 2, 4))
+    row = eng.st_row[node]
+    at = (kind == K_WAIT) & (row >= 0) & (k < eng.H)
+    car, k, row = car[at], k[at], row[at]
+    waited = np.zeros_like(out)
+    count = np.zeros_like(out)
+    np.add.at(waited, (row, k), (eng.w0 + sim.W)[car])
+    np.add.at(count, (row, k), 1.0)
+    full = (eng.S_all[:, None] <= sim.U) & (count > 0)
+    out[full] = eng.w_wait * (2.0 * waited[full] / count[full] + 1.0)
+    return out
 
 
 def _step(eng: Engine, br: SimResult, vs: np.ndarray, us: np.ndarray, wst: np.ndarray, gap_abs: float,
