@@ -228,6 +228,33 @@ def test_queue_prices_are_the_waiting_a_plug_step_spares_the_queue(data_dir) -> 
     assert np.allclose(eng.lam, deviation + want)
 
 
+def test_cold_stronger_iterations_start_from_the_selfish_plans_queue_prices(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """On a cold start the stronger iterations start from the selfish plan's start prices, its queue
+    prices included (recomputed here), not from the cheaper iterations' best; the schedule is valid."""
+    from solver_core.lagrange.improve import plan_rows
+    from solver_core.scenarios import irish
+    from solver_core.solvers.selfish import start_plans
+
+    seen: list[tuple[Engine, np.ndarray, np.ndarray]] = []
+    real = scalable.strong_prices
+
+    def spy(eng, center, *args, **kw):  # type: ignore[no-untyped-def]
+        seen.append((eng, center[0].copy(), center[1].copy()))
+        return real(eng, center, *args, **kw)
+
+    monkeypatch.setattr(scalable, "strong_prices", spy)
+    p = irish(400, seed=3)
+    s, _ = scalable.solve_scalable_state(p, time_limit=3, target_gap=1e-4)
+    assert not check_schedule(p, s)
+    assert len(seen) == 1
+    eng, mu, lam = seen[0]
+    selfish = evaluate(eng, plan_rows(start_plans(eng.disc, eng.setups, {})[0]), np.arange(eng.n_cars))
+    queued = scalable.queue_prices(eng, selfish)
+    assert queued.max() > 0  # the selfish plan queues at some full station
+    scalable._init_prices_from(eng, selfish)
+    assert np.array_equal(mu, eng.mu) and np.array_equal(lam, eng.lam)
+
+
 def test_cap_follows_the_longest_wait_the_window_and_the_memory(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     eng, rows = selfish_engine(congested_sioux_falls())
     plan = evaluate(eng, rows, np.arange(eng.n_cars))

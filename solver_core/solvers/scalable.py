@@ -538,14 +538,16 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
                       share: float, target_gap: float, max_iterations: int, notes: list[str],
                       post: Callable[[np.ndarray], object] | None = None,
                       on_slices: Callable[[list[np.ndarray]], object] | None = None,
-                      on_mode: Callable[[str, float], object] | None = None) -> None:
+                      on_mode: Callable[[str, float], object] | None = None, cold: bool = False) -> None:
     """The price iterations until `dual_end` (`share` seconds of the budget are theirs), the last
     STRONG_SHARE of them given to price iterations on the relaxation with waiting priced per path
     where STRONG_MIN_ITERATIONS of those fit (up to MIP_MAX_CARS cars the last INTEGER_SHARE of that
     window chooses one of the plans they generated per car, a MIP), else to one waited-steps DP at the
     best prices where that fits (only its own time is taken from the price iterations), else to
     nothing. `post` is shown the plans of every stronger price iteration (the search's MIPs choose
-    among them), `on_slices` their value tensors (`strong_prices`)."""
+    among them), `on_slices` their value tensors (`strong_prices`). On a `cold` start the stronger
+    iterations start from the selfish plan's start prices, its queue prices included (on a warm one
+    from the best bound's, the previous tick's)."""
     window = STRONG_SHARE * share
     scratch_fresh = _scratch_fresh(eng)  # no first touch where the spare holds the second tensor
     waited_cost = _waited_cost(eng, dual, scratch_fresh)
@@ -581,6 +583,13 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         # waited-steps bound may be above anything the price iterations here have reached since
         assert best.prices is not None
         center = (best.prices[0].copy(), best.prices[1].copy())
+        if cold:
+            # not the price iterations' best: theirs price waiting by one price per group, and their
+            # station prices stay near +-C, far from what queues call for (5 s at 1000 Irish cars,
+            # seeds 1-3: bounds +160 / +235 / +195 on average); the selfish plan's queues are where
+            # the demand for plugs shows uncoordinated. The engine's prices go back to the dual's below
+            _init_prices_from(eng, evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars)))
+            center = (eng.mu.copy(), eng.lam.copy())
         master = master_of(eng, [plan_rows(best.sim), plan_rows(selfish)]) if eng.n_cars <= MIP_MAX_CARS else None
         integer_s = INTEGER_SHARE * (dual_end - time.perf_counter()) if master is not None else 0.0
 
@@ -967,7 +976,8 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
 
         try:
             _bound_refinement(eng, best, dual, selfish, deadline, remaining, target_gap,
-                              max_iterations, notes, post=post, on_slices=slices_done, on_mode=mode_chosen)
+                              max_iterations, notes, post=post, on_slices=slices_done, on_mode=mode_chosen,
+                              cold=warm_start is None)
             if child is None:  # the stronger iterations ended before the launch (target reached, or no time)
                 launch(start if best.sim is None else best.sim)
             _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)
@@ -1021,7 +1031,8 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         first, _, _, _ = search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
         dual_end = deadline - (1.0 - FIRST_SEARCH_SHARE) * search_share * remaining
         _bound_refinement(eng, best, dual, selfish, dual_end, (1.0 - search_share) * remaining,
-                          target_gap, max_iterations, notes, post=lambda rows: generated.append(rows.copy()))
+                          target_gap, max_iterations, notes, post=lambda rows: generated.append(rows.copy()),
+                          cold=warm_start is None)
         more, mip_accepted, lns_accepted, pooled = search(deadline, last=True)
         counts = (first + more, mip_accepted, lns_accepted, pooled)
         _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)  # time the search left over
