@@ -586,7 +586,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         if cold:
             # not the price iterations' best: theirs price waiting by one price per group, and their
             # station prices stay near +-C, far from what queues call for (5 s at 1000 Irish cars,
-            # seeds 1-3: bounds +160 / +235 / +195 on average); the selfish plan's queues are where
+            # seeds 1-3: bounds +190 / +213 / +252 on average); the selfish plan's queues are where
             # the demand for plugs shows uncoordinated. The engine's prices go back to the dual's below
             _init_prices_from(eng, evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars)))
             center = (eng.mu.copy(), eng.lam.copy())
