@@ -334,8 +334,9 @@ def queue_prices(eng: Engine, sim: SimResult) -> np.ndarray:
     trip's, W0 included), the waiting a plug-step there would spare the queue's next car; 0 elsewhere.
     The stronger price iterations' station prices, the block of prices that converges slowest, start
     nearer where they end: after 10 / 15 / 20 of them at 12 waited steps from the selfish plan (Irish
-    1000 cars, seeds 1-3) bounds 110-432 / 152-237 / 153-194 higher; in 5 s solves, five of each seed,
-    +31 / +2 / +195 on average, the solves' timing noise on top (docs/scalable.md)."""
+    1000 cars, seeds 1-3) bounds 110-432 / 152-237 / 153-194 higher; in 5 s solves, whose stronger
+    iterations start from the selfish plan's (`_bound_refinement(cold=True)`), +190 / +213 / +252 on
+    average (docs/scalable.md)."""
     out = np.zeros((eng.st_all.size, eng.H))
     if eng.w_wait <= 0 or not eng.st_all.size or not sim.decisions:
         return out
