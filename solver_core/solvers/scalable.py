@@ -342,7 +342,7 @@ def queue_prices(eng: Engine, sim: SimResult) -> np.ndarray:
         return out
     car, k, kind, node = (np.concatenate([d[i] for d in sim.decisions]) for i in (0, 1, 2, 4))
     row = eng.st_row[node]
-    at = (kind == K_WAIT) & (row >= 0) & (k < eng.H)
+    at = (kind == K_WAIT) & (row >= 0)
     car, k, row = car[at], k[at], row[at]
     waited = np.zeros_like(out)
     count = np.zeros_like(out)
@@ -546,9 +546,9 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     window chooses one of the plans they generated per car, a MIP), else to one waited-steps DP at the
     best prices where that fits (only its own time is taken from the price iterations), else to
     nothing. `post` is shown the plans of every stronger price iteration (the search's MIPs choose
-    among them), `on_slices` their value tensors (`strong_prices`). On a `cold` start the stronger
-    iterations start from the selfish plan's start prices, its queue prices included (on a warm one
-    from the best bound's, the previous tick's)."""
+    among them), `on_slices` their value tensors (`strong_prices`). `selfish`: the selfish plan priced
+    on `eng`. On a `cold` start the stronger iterations start from its start prices, its queue prices
+    included (on a warm one from the best bound's, the previous tick's)."""
     window = STRONG_SHARE * share
     scratch_fresh = _scratch_fresh(eng)  # no first touch where the spare holds the second tensor
     waited_cost = _waited_cost(eng, dual, scratch_fresh)
@@ -580,17 +580,18 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         return
     center = (dual.prices[0].copy(), dual.prices[1].copy())
     if mode == "strong":
-        # from the prices of the best bound so far: on a warm start the previous tick's, where its
-        # waited-steps bound may be above anything the price iterations here have reached since
-        assert best.prices is not None
-        center = (best.prices[0].copy(), best.prices[1].copy())
         if cold:
             # not the price iterations' best: theirs price waiting by one price per group, and their
             # station prices stay near +-C, far from what queues call for (5 s at 1000 Irish cars,
             # seeds 1-3: bounds +190 / +213 / +252 on average); the selfish plan's queues are where
             # the demand for plugs shows uncoordinated. The engine's prices go back to the dual's below
-            _init_prices_from(eng, evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars)))
+            _init_prices_from(eng, selfish)
             center = (eng.mu.copy(), eng.lam.copy())
+        else:
+            # from the prices of the best bound so far: the previous tick's, where its waited-steps
+            # bound may be above anything the price iterations here have reached since
+            assert best.prices is not None
+            center = (best.prices[0].copy(), best.prices[1].copy())
         master = master_of(eng, [plan_rows(best.sim), plan_rows(selfish)]) if eng.n_cars <= MIP_MAX_CARS else None
         integer_s = INTEGER_SHARE * (dual_end - time.perf_counter()) if master is not None else 0.0
 
@@ -889,7 +890,8 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
     warm_up()  # the kernels loaded first: a process's first solve must not take their loading for slowness
     selfish, warm_plan, kept = start_plans(disc, setups, keep)
     deadline = t0 + max(0.1, time_limit - _finish_reserve(_finish_probe(eng, selfish, disc), time_limit))
-    _offer(best, evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars)))
+    selfish_priced = evaluate(eng, plan_rows(selfish), np.arange(eng.n_cars))  # play_fcfs records moves only
+    _offer(best, selfish_priced)
     selfish_cost = best.upper
     if warm_plan is not None:
         replay = evaluate(eng, plan_rows(warm_plan), np.arange(eng.n_cars))
@@ -976,7 +978,7 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             dropped += not feed.post(rows.astype(np.int32))
 
         try:
-            _bound_refinement(eng, best, dual, selfish, deadline, remaining, target_gap,
+            _bound_refinement(eng, best, dual, selfish_priced, deadline, remaining, target_gap,
                               max_iterations, notes, post=post, on_slices=slices_done, on_mode=mode_chosen,
                               cold=warm_start is None)
             if child is None:  # the stronger iterations ended before the launch (target reached, or no time)
@@ -1031,7 +1033,7 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
 
         first, _, _, _ = search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
         dual_end = deadline - (1.0 - FIRST_SEARCH_SHARE) * search_share * remaining
-        _bound_refinement(eng, best, dual, selfish, dual_end, (1.0 - search_share) * remaining,
+        _bound_refinement(eng, best, dual, selfish_priced, dual_end, (1.0 - search_share) * remaining,
                           target_gap, max_iterations, notes, post=lambda rows: generated.append(rows.copy()),
                           cold=warm_start is None)
         more, mip_accepted, lns_accepted, pooled = search(deadline, last=True)
