@@ -106,9 +106,11 @@ def test_relinking_two_whole_plans_is_never_dearer_and_valid() -> None:
     assert "relinking with a second plan" in summary.describe()
 
 
-def test_the_search_relinks_once_with_the_second_plan() -> None:
-    """Handed a second plan, the search takes it once, searches from it and chooses between the two:
-    the outcome says so, is no dearer than its start and passes the plan checker."""
+def test_the_search_relinks_with_each_second_plan_once() -> None:
+    """Handed a second plan, the search takes it, searches from it and chooses between the two; a
+    second plan handed later is taken in turn; a take that finds nothing ends the second starts
+    (though `second_ready` always says yes here): the outcome says so, is no dearer than its start
+    and passes the plan checker."""
     p = congested_sioux_falls()
     eng, rows, walk = _two_plans(p)
     start = evaluate(eng, rows, np.arange(eng.n_cars))
@@ -119,11 +121,13 @@ def test_the_search_relinks_once_with_the_second_plan() -> None:
         calls.append(len(handed))
         out = handed[:]
         handed.clear()
+        if len(calls) == 1:
+            handed.append(walk.copy())  # a later second plan, ready at the next look
         return out
 
     out = scalable._search(eng, start, time.perf_counter() + 3.0, lambda plan: False, last=True,
                            second=second, second_ready=lambda: True)
-    assert calls == [1]  # taken once, though `second_ready` always says yes
+    assert calls == [1, 1, 0]  # each plan taken once, then the empty take ends them
     assert out.relinked is not None
     assert out.relinked.partner < evaluate(eng, walk, np.arange(eng.n_cars)).cost  # the walk was searched
     plan = evaluate(eng, out.rows, np.arange(eng.n_cars))
@@ -167,7 +171,8 @@ def test_a_target_met_while_the_second_plan_is_searched_ends_the_search_without_
 @pytest.mark.skipif(not can_fork(), reason="relinking runs with the search in a forked child")
 def test_a_warm_solve_relinks(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """On a warm start the solve hands the search child the capacity walk at the previous prices
-    and says what relinking did; the schedule is valid (cold solves do not relink)."""
+    and says what relinking did; the schedule is valid (cold solves relink only with their late
+    rounded plan, none here)."""
     import dataclasses
 
     from solver_core.rhc import advance
@@ -176,6 +181,7 @@ def test_a_warm_solve_relinks(data_dir, monkeypatch) -> None:  # type: ignore[no
     # the walk comes from the stronger iterations' slices: on a loaded machine 8 of them did not fit
     # the window (about 0.75 s each with both cores busy elsewhere) and nothing was walked
     monkeypatch.setattr(scalable, "STRONG_MIN_ITERATIONS", 1)
+    monkeypatch.setattr(scalable, "LATE_SHARES", ())  # the cold solve's own second plan (tests/test_primal.py)
 
     p0 = irish(300, seed=3)
     s0, ws = scalable.solve_scalable_state(p0, time_limit=4, target_gap=1e-4)

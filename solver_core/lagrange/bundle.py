@@ -70,6 +70,8 @@ class ProximalBundle:
     predicted: float = 0.0  # the model's rise at that trial point
     used: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the last step's cut weights
     run: int = 0  # serious steps in a row (> 0) or null steps in a row (< 0) since t last changed
+    ids: list[int] = field(default_factory=list)  # each held cut's number, in the order cuts were added (from 0)
+    added: int = 0  # cuts added so far
 
     @classmethod
     def start(cls, point: list[np.ndarray], value: float, grad: list[np.ndarray], rise: float) -> ProximalBundle:
@@ -96,6 +98,8 @@ class ProximalBundle:
             grown[n - 1, :], grown[:, n - 1] = cross, cross
             self.gram[b] = grown
         self.grads.append(flat)
+        self.ids.append(self.added)
+        self.added += 1
 
     def observe(self, value: float, grad: list[np.ndarray]) -> bool:
         """The dual and a subgradient at the last trial point: its cut is added; it becomes the centre
@@ -132,6 +136,7 @@ class ProximalBundle:
         order = sorted(range(n), key=lambda i: (not used[i], -i))
         keep = np.array(sorted(order[:MAX_CUTS]))
         self.grads = [self.grads[i] for i in keep]
+        self.ids = [self.ids[i] for i in keep]
         self.lin = [self.lin[i] for i in keep]
         self.gram = [m[np.ix_(keep, keep)] for m in self.gram]
         self.used = weights[keep][:-1]  # the next QP starts from the last weights (the newest cut at 0)
@@ -147,3 +152,11 @@ class ProximalBundle:
                      for b, (t, c) in enumerate(zip(self.t, self.center, strict=True))]
         self.predicted = float(np.min(e + Q @ a))
         return [c + d for c, d in zip(self.center, self.step, strict=True)]
+
+    def weighted(self) -> list[tuple[int, float]]:
+        """(cut number, weight) of the cuts the last step combined (`used`, positive weights only): the
+        same weights over the evaluations' primal points (the cars' plans) approximate the primal of
+        the dual maximised (`lagrange.primal`)."""
+        if self.used.size != len(self.ids):  # no step since the last cut was added
+            return []
+        return [(i, float(w)) for i, w in zip(self.ids, self.used, strict=True) if w > 0]

@@ -24,6 +24,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -32,6 +33,9 @@ from solver_core.lagrange.core import INF, K_WAIT, Engine
 from solver_core.lagrange.improve import evaluate
 from solver_core.lagrange.memory import fresh_memory
 from solver_core.lagrange.waited import waited_rows
+
+if TYPE_CHECKING:  # primal imports poolmip, which imports colgen, which imports this module
+    from solver_core.lagrange.primal import CutPlans
 
 #: The first step's fraction of each block's Polyak step: the target is a plan's cost, well above the
 #: bound this relaxation reaches, and longer steps zigzag (Irish 1000 cars / 5 s, seeds 1-2: bounds
@@ -167,7 +171,7 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
                   on_plans: Callable[[np.ndarray], object] | None = None,
                   on_bound: Callable[[float, tuple[np.ndarray, np.ndarray]], bool] | None = None,
                   on_slices: Callable[[list[np.ndarray]], object] | None = None,
-                  method: str = "bundle") -> StrongResult:
+                  method: str = "bundle", cut_plans: CutPlans | None = None) -> StrongResult:
     """Steps of a proximal bundle method (`lagrange.bundle`; with `method="polyak"` Polyak subgradient
     steps) on (mu, lam) from `center`, the first towards `target()` (the best plan's cost, read at
     each step; the bundle method uses only the first), with each car priced by the waited-steps DP
@@ -178,7 +182,9 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
     best responses (decision rows of every car), e.g. to collect them as columns; `on_bound` each
     better bound and its prices as they are found, and it stops the iterations by returning True;
     `on_slices` each iteration's value tensors (`stacks[b][s]`, at the prices of the engine then),
-    e.g. for a plan within capacity along them (`waited.capacity_walk`).
+    e.g. for a plan within capacity along them (`waited.capacity_walk`). `cut_plans`, with the bundle
+    method, is kept holding the best responses of the cuts the bundle holds and the last step's cut
+    weights (`lagrange.primal`: the plans they favour, rounded within capacity).
     """
     if method not in ("bundle", "polyak"):
         raise ValueError(f"method must be 'bundle' or 'polyak', not {method!r}")
@@ -189,14 +195,15 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
     # the slices are allocated once, outside the iterations' timing
     with slice_stacks(eng, cap) as stacks:
         return _iterate(eng, deadline, target, stacks, best, max_iterations, on_plans, on_bound, on_slices,
-                        method)
+                        method, cut_plans)
 
 
 def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: list[np.ndarray], best: StrongResult,
              max_iterations: int,
              on_plans: Callable[[np.ndarray], object] | None,
              on_bound: Callable[[float, tuple[np.ndarray, np.ndarray]], bool] | None,
-             on_slices: Callable[[list[np.ndarray]], object] | None, method: str) -> StrongResult:
+             on_slices: Callable[[list[np.ndarray]], object] | None, method: str,
+             cut_plans: CutPlans | None = None) -> StrongResult:
     """`strong_prices`' iterations, along the waited-steps slices `stacks`."""
     cap = stacks[0].shape[0] - 1
     theta, stall = FIRST_THETA, 0
@@ -225,6 +232,8 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
         v, u, rows = best_responses(eng, stacks, tail=tails)
         if on_plans is not None:
             on_plans(rows)
+        if cut_plans is not None and method == "bundle":
+            cut_plans.record(best.iterations - 1, rows)  # the number of the cut this iteration adds
         if on_slices is not None:
             on_slices(stacks)
         g_mu = v - v_star if eng.w_cong > 0 else np.zeros_like(eng.mu)
@@ -241,6 +250,8 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
             else:
                 bundle.observe(lower, [g_mu, g_lam])
             eng.mu, eng.lam = bundle.trial()
+            if cut_plans is not None:
+                cut_plans.weigh(bundle.weighted(), bundle.ids)
             if bundle.predicted <= 1e-9 * max(1.0, abs(bundle.value)):
                 break  # the model sees no rise left: the centre is the relaxation's best bound
         else:

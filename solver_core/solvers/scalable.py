@@ -46,6 +46,7 @@ from solver_core.lagrange.core import K_CHARGE, K_DRIVE, K_WAIT, Engine, SimResu
 from solver_core.lagrange.improve import StepClock, evaluate, improve, plan_rows
 from solver_core.lagrange.kernels import warm_up
 from solver_core.lagrange.poolmip import MipSearch, PlanPool
+from solver_core.lagrange.primal import CutPlans, rounded_within_capacity_at
 from solver_core.lagrange.relink import Relinked, choose_between, within_capacity
 from solver_core.lagrange.strong import spare_fits, strong_prices, touch_slices
 from solver_core.lagrange.waited import capacity_walk, capacity_walk_at, ruin_recreate
@@ -184,7 +185,8 @@ POST_EVERY = 0.05
 #: cold solve's gap no shorter (median 0.90 of the cold time against 0.86: the search from the replay
 #: waits while the second plan is searched). Relinking only after a first round of sweeps from the
 #: replay gained nothing (41064 on average against 41052 without, 40978 at once), it then has too
-#: little time left. Not on a cold start: there the search from the selfish plan
+#: little time left. Not with this walk on a cold start (there the second plan comes later and
+#: from better prices: LATE_SHARES): there the search from the selfish plan
 #: has not converged when the walk is ready (after 1.9-2.5 s of the child's 4 s) and every second of
 #: it counts; relinking from a walk at 30 / 40 % of the child's window gave plans 100-350 dearer
 #: (seeds 1-3, twice), though, from the same plans searched alone on one core, the choice between the
@@ -214,6 +216,18 @@ RELINK_SEARCH = 0.55
 #: second there, as before the launch).
 LAUNCH_AFTER = 16
 LAUNCH_SHARE = 0.5
+#: On a cold start with the search in a child, once each of these shares of the time left after the
+#: start plans has passed (judged after each stronger iteration), this process rounds the bundle's
+#: primal within capacity at its best prices (`lagrange.primal.rounded_within_capacity`; with
+#: LATE_ROUNDED False the capacity walk of every car at those prices instead) and hands it to the
+#: child, which searches from it and chooses between the two plans (`relink`). The search from the
+#: selfish plan or an early walk converges to plans the price iterations' later prices beat: 15 s at
+#: 2000 cars, seeds 1-2, in turn (docs/scalable.md): Sioux Falls 99567 / 104286 rounded at 0.6
+#: against 99878 / 105551 walked and 102701 / 108135 without; Irish 88626 / 86220 against 89401 /
+#: 86389 and 89431 / 86601; 1000 Irish cars in 5 s -267 / +142 / -184 on average (seeds 1-3). At
+#: 0.5 / 0.7 / 0.6 and 0.8 no better over two runs.
+LATE_SHARES: tuple[float, ...] = (0.6,)
+LATE_ROUNDED = True
 LAUNCH_MIN_SEARCH = 4.0
 RELINK_MIN_SECONDS = 0.5
 #: The choice's MIP ends this share of that time (at least 0.1 s) before the search's deadline (set to
@@ -539,7 +553,8 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
                       share: float, target_gap: float, max_iterations: int, notes: list[str],
                       post: Callable[[np.ndarray], object] | None = None,
                       on_slices: Callable[[list[np.ndarray]], object] | None = None,
-                      on_mode: Callable[[str, float], object] | None = None, cold: bool = False) -> None:
+                      on_mode: Callable[[str, float], object] | None = None, cold: bool = False,
+                      cut_plans: CutPlans | None = None) -> None:
     """The price iterations until `dual_end` (`share` seconds of the budget are theirs), the last
     STRONG_SHARE of them given to price iterations on the relaxation with waiting priced per path
     where STRONG_MIN_ITERATIONS of those fit (up to MIP_MAX_CARS cars the last INTEGER_SHARE of that
@@ -611,7 +626,8 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         final_cost = _waited_cost(eng, dual, 0, final_cap) if final_cap > cap else 0.0  # in the slices' memory
         st = strong_prices(eng, center, dual_end - integer_s - final_cost, best.target, cap=cap,
                            first_estimate=strong_cost, max_iterations=max(0, max_iterations - best.iterations),
-                           on_plans=collect, on_bound=on_bound, on_slices=on_slices, method=STRONG_METHOD)
+                           on_plans=collect, on_bound=on_bound, on_slices=on_slices, method=STRONG_METHOD,
+                           cut_plans=cut_plans)
         best.iterations += st.iterations  # `max_iterations` counts the price iterations of both kinds
         # (each better bound is already the best one where it beat it: `on_bound`)
         notes.append(f"price iterations with waiting priced per path (exact to {cap} waited steps): "
@@ -692,15 +708,15 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
     of MIPs over the plans the stronger price iterations generated (`poolmip`; `plans()` returns those
     that came since it was last called, `ready()` says whether some have) while those save more per
     second than the sweeps, then ruin and recreate with the time left, which gives way to a round of
-    MIPs whenever plans come. A second start (a plan within capacity from `second()`, once
-    `second_ready()`; the first one taken) is searched for RELINK_SEARCH of the time then left, and
-    the plan is then the best choice between the two searched plans car by car (`relink`)."""
+    MIPs whenever plans come. Each second start (a plan within capacity from `second()`, whenever
+    `second_ready()`; of several that came together the latest) is searched for RELINK_SEARCH of the
+    time then left, and the plan is then the best choice between the two searched plans car by car
+    (`relink`); a `second()` that returns nothing ends the second starts."""
     engines: dict[tuple[int, ...], Engine] = {}  # the groups' own engines, kept across the calls
     pool = PlanPool(eng)
     mips = MipSearch(eng, pool)
     n_mip = 0
     relinked: Relinked | None = None
-    relink_done = second is None  # a second plan taken (or none can come)
 
     backlog: deque[np.ndarray] = deque()  # plans taken from `plans`, not yet in the pool
     per_plan = 0.0  # seconds the last plan took to add (12 ms at 1000 Irish cars, 25 ms at 2000)
@@ -728,15 +744,17 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
         n_mip += chosen
         return found, (plan.cost - found.cost) / max(time.perf_counter() - started, 1e-9)
 
+    second_open = second is not None  # False once a take found nothing (a readiness that lied)
+
     def second_due() -> bool:
-        return not relink_done and second_ready is not None and second_ready()
+        return second_open and second_ready is not None and second_ready()
 
     def relink(plan: SimResult) -> SimResult:
         """The search from the second plan, then the best choice between its plan and `plan`."""
-        nonlocal relinked, relink_done
+        nonlocal relinked, second_open
         assert second is not None
-        came = second()
-        relink_done = True
+        came = second()[-1:]  # the latest, where several came
+        second_open = bool(came)
         left = until - time.perf_counter()
         if not came or left < RELINK_MIN_SECONDS or enough(plan):
             return plan
@@ -921,8 +939,10 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         start, shared = best.sim, best.shared
         latest = LatestValue(_rows_bytes(eng))
         feed = Feed(FEED_PLANS * _rows_bytes(eng) // 2)  # the stronger iterations' plans, as int32
-        walks = Feed(_rows_bytes(eng) // 2 + 4096)  # one plan within capacity for relinking, as int32
+        # plans within capacity for relinking, as int32
+        walks = Feed(max(1, len(LATE_SHARES)) * (_rows_bytes(eng) // 2 + 4096))
         relinks = warm_start is not None
+        cut_plans = CutPlans()  # the bundle's primal (`lagrange.primal`)
         child: Forked | None = None
 
         def launch(start: SimResult) -> None:
@@ -930,7 +950,8 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             nonlocal child
             child = Forked(lambda: _search(eng, start, deadline - CHILD_MARGIN * remaining,
                                            _enough(target_gap, shared, latest, POST_EVERY * remaining), last=True,
-                                           plans=feed.take, ready=feed.ready, second=walks.take if relinks else None,
+                                           plans=feed.take, ready=feed.ready,
+                                           second=walks.take if relinks or LATE_SHARES else None,
                                            second_ready=walks.ready))
 
         # a cold start's search starts from the capacity walk along the stronger iterations' slices
@@ -939,18 +960,32 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         if relinks or LAUNCH_AFTER <= 0:
             launch(start)
         walked = not relinks
+        late_due = [] if relinks else sorted(time.perf_counter() + share * remaining for share in LATE_SHARES)
         launch_at = time.perf_counter() + LAUNCH_SHARE * remaining
         strong_seen = 0
 
         def slices_done(stacks: list[np.ndarray]) -> None:
             """After each stronger iteration, the cars walked within capacity along its slices: on a
             warm start the first slices' walk handed to the child (relinking), on a cold start the
-            child launched from a walk at the best prices once it is due."""
+            child launched from a walk at the best prices once it is due, and later (LATE_SHARES) the
+            bundle's plans rounded within capacity at the best prices handed to it (relinking)."""
             nonlocal walked, strong_seen
             strong_seen += 1
             if not walked:
                 walked = True
                 walks.post(capacity_walk(eng, stacks).astype(np.int32))
+            if late_due and child is not None and time.perf_counter() >= late_due[0]:
+                while late_due and time.perf_counter() >= late_due[0]:
+                    late_due.pop(0)
+                prices = best.prices[:2] if best.prices is not None else (eng.mu, eng.lam)
+                late_rows = (rounded_within_capacity_at(eng, stacks, prices, cut_plans) if LATE_ROUNDED
+                             else capacity_walk_at(eng, stacks, prices))
+                late = evaluate(eng, late_rows, np.arange(eng.n_cars))
+                if within_capacity(eng, late):  # by construction it is; never handed over if not
+                    walks.post(late_rows.astype(np.int32))
+                    notes.append(f"the bundle's plans rounded within capacity ({late.cost:.2f}) handed to the "
+                                 f"search {time.perf_counter() - t0:.2f} s into the solve, after {strong_seen} "
+                                 "stronger iterations")
             if child is not None or (strong_seen < LAUNCH_AFTER and time.perf_counter() < launch_at):
                 return
             prices = best.prices[:2] if best.prices is not None else (eng.mu, eng.lam)
@@ -980,7 +1015,7 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         try:
             _bound_refinement(eng, best, dual, selfish_priced, deadline, remaining, target_gap,
                               max_iterations, notes, post=post, on_slices=slices_done, on_mode=mode_chosen,
-                              cold=warm_start is None)
+                              cold=warm_start is None, cut_plans=cut_plans)
             if child is None:  # the stronger iterations ended before the launch (target reached, or no time)
                 launch(start if best.sim is None else best.sim)
             _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)

@@ -1,0 +1,166 @@
+"""The bundle method's primal (`lagrange.primal`): the cut weights over the iterations' plans, each
+car's heaviest plan, and its rounding within capacity; the solver's late start from it."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from solver_core.check import check_schedule
+from solver_core.deadline import can_fork
+from solver_core.lagrange import bundle as bundle_module
+from solver_core.lagrange.bundle import ProximalBundle
+from solver_core.lagrange.core import K_CHARGE, K_DRIVE, Engine
+from solver_core.lagrange.improve import evaluate
+from solver_core.lagrange.primal import (
+    CutPlans,
+    heaviest_plans,
+    over_capacity_cars,
+    rounded_within_capacity,
+    rounded_within_capacity_at,
+)
+from solver_core.lagrange.relink import within_capacity
+from solver_core.lagrange.strong import slice_stacks, strong_prices
+from solver_core.solvers import scalable
+from tests.relaxation_cases import congested_sioux_falls, selfish_engine
+from tests.test_bundle import _pwl
+from tests.test_relink import _schedule_problems
+
+
+def test_the_cut_weights_combine_the_subgradients_to_nearly_zero(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The bundle's cut numbers follow its cuts through pruning (at most 12 held here): weighted by
+    the last step's weights, the subgradients recorded at those evaluations (by number) add up to
+    nearly zero once the bundle has converged on a piecewise-linear concave function, where a single
+    subgradient is large: the weights are an approximate primal solution."""
+    monkeypatch.setattr(bundle_module, "MAX_CUTS", 12)
+    rng = np.random.default_rng(4)
+    d, m = 6, 30
+    A = np.r_[rng.normal(size=(m, d)) * 10.0, 50 * np.eye(d), -50 * np.eye(d)]
+    b = np.r_[rng.normal(size=m) * 5.0, np.full(2 * d, 100.0)]
+    x = np.zeros(d)
+    f, g = _pwl(A, b, x)
+    grads = {0: g}
+    bundle = ProximalBundle.start([x[:4], x[4:]], f, [g[:4], g[4:]], 10.0)
+    for i in range(1, 80):
+        x = np.concatenate(bundle.trial())
+        f, g = _pwl(A, b, x)
+        grads[i] = g
+        bundle.observe(f, [g[:4], g[4:]])
+        assert bundle.ids == sorted(bundle.ids) and len(bundle.ids) == len(bundle.grads) <= 12
+        assert bundle.ids[-1] == i  # the newest cut is always held
+        for cut, number in zip(bundle.grads, bundle.ids, strict=True):
+            assert np.allclose(np.concatenate(cut), grads[number])
+    bundle.trial()
+    weighted = bundle.weighted()
+    assert weighted and sum(w for _, w in weighted) == pytest.approx(1.0)
+    aggregate = sum(w * grads[i] for i, w in weighted)
+    typical = np.mean([np.linalg.norm(grads[i]) for i, _ in weighted])
+    assert np.linalg.norm(aggregate) < 0.01 * typical
+
+
+def _rows(car: int, *steps: tuple[int, int, int, int, int]) -> np.ndarray:
+    return np.array([(car, *s) for s in steps], dtype=np.int64)
+
+
+def test_each_car_takes_the_plan_with_the_most_weight_identical_plans_adding_up() -> None:
+    """Car 0's plan A (iterations 0 and 2, 0.3 each) outweighs B (iteration 1, 0.4); car 1 keeps X
+    (0.7) over Y; car 2, in no weighted plan, gets no rows and weight 0; an unweighted iteration's
+    plans count for nothing."""
+    a = _rows(0, (0, K_DRIVE, 3, 1, 5), (2, K_CHARGE, 1, 2, 4))
+    b = _rows(0, (0, K_DRIVE, 4, 1, 5))
+    x, y = _rows(1, (1, K_DRIVE, 7, 3, 9)), _rows(1, (1, K_DRIVE, 8, 3, 9))
+    plans = CutPlans()
+    for i, parts in enumerate([(a, x), (b, x), (a, y), (b, y)]):
+        plans.record(i, np.concatenate(parts[::-1]))  # recorded unsorted: sorted by car
+    plans.weigh([(0, 0.3), (1, 0.4), (2, 0.3)], held=[0, 1, 2, 3])
+    rows, share = heaviest_plans(3, plans)
+    assert np.array_equal(rows, np.concatenate([a, x]))
+    assert share == pytest.approx([0.6, 0.7, 0.0])
+    plans.weigh([(1, 1.0)], held=[1, 3])  # the bundle dropped cuts 0 and 2: so are their plans
+    assert sorted(plans.rows) == [1, 3]
+    rows, share = heaviest_plans(3, plans)
+    assert np.array_equal(rows, np.concatenate([b, x])) and share == pytest.approx([1.0, 1.0, 0.0])
+
+
+def _iterated(eng: Engine, plan_cost: float, iterations: int) -> CutPlans:
+    """The cut plans after `iterations` stronger iterations from the engine's prices (6 waited steps)."""
+    plans = CutPlans()
+    out = strong_prices(eng, (eng.mu.copy(), eng.lam.copy()), time.perf_counter() + 60, lambda: plan_cost, cap=6,
+                        max_iterations=iterations, cut_plans=plans)
+    assert out.iterations == iterations and plans.weights
+    return plans
+
+
+def test_the_rounding_takes_out_the_lightest_plans_at_full_plugs_and_walks_them_within_capacity() -> None:
+    """On 22 Sioux Falls cars queueing at single-plug stations, after 8 stronger iterations: the
+    heaviest plans exceed capacity; the cars taken out are enough to end that, each charged at a
+    plug-step over capacity, none lighter than a car kept at its plug-step; the rounding keeps every
+    other car's heaviest plan, is within capacity and passes the plan checker."""
+    p = congested_sioux_falls()
+    eng, rows0 = selfish_engine(p)
+    selfish = evaluate(eng, rows0, np.arange(eng.n_cars))
+    scalable._init_prices_from(eng, selfish)
+    plans = _iterated(eng, selfish.cost, 8)
+    rows, share = heaviest_plans(eng.n_cars, plans)
+    over = evaluate(eng, rows, np.arange(eng.n_cars), cost=False).U - eng.S_all[:, None]
+    assert over.max() > 0  # else this instance tests nothing
+    out = over_capacity_cars(eng, rows, share)
+    stay = np.setdiff1d(np.arange(eng.n_cars), out)
+    assert 0 < out.size <= over[over > 0].sum()
+    kept_counts = evaluate(eng, rows[np.isin(rows[:, 0], stay)], stay, cost=False).U
+    assert (kept_counts - eng.S_all[:, None]).max() <= 0
+    charging = rows[rows[:, 2] == K_CHARGE]
+    cell = eng.st_row[charging[:, 4]] * eng.H + charging[:, 1]
+    full = np.flatnonzero(over.ravel() > 0)
+    for c in out.tolist():
+        mine = np.intersect1d(cell[charging[:, 0] == c], full)
+        assert mine.size  # taken out where it charged over capacity
+        kept_there = np.unique(charging[np.isin(cell, mine) & np.isin(charging[:, 0], stay), 0])
+        assert (share[kept_there] >= share[c]).all() or mine.size > 1
+    with slice_stacks(eng, 6) as stacks:
+        eng.waited_values(6, into=stacks)
+        rounded = rounded_within_capacity(eng, plans, stacks)
+    assert rounded is not None
+    assert within_capacity(eng, evaluate(eng, rounded, np.arange(eng.n_cars)))
+    for c in stay.tolist():
+        assert np.array_equal(rounded[rounded[:, 0] == c], rows[rows[:, 0] == c])
+    assert _schedule_problems(p, eng, rounded) == []
+
+
+def test_without_cut_weights_the_rounding_is_the_capacity_walk() -> None:
+    """Polyak steps hold no cut weights: `rounded_within_capacity_at` walks every car within capacity
+    instead, at the prices given, and leaves the engine's prices as they were."""
+    p = congested_sioux_falls()
+    eng, rows0 = selfish_engine(p)
+    selfish = evaluate(eng, rows0, np.arange(eng.n_cars))
+    scalable._init_prices_from(eng, selfish)
+    prices = (eng.mu.copy(), eng.lam.copy())
+    plans = CutPlans()
+    strong_prices(eng, prices, time.perf_counter() + 60, lambda: selfish.cost, cap=6, max_iterations=4,
+                  cut_plans=plans, method="polyak")
+    assert not plans.weights and not plans.rows
+    held = (eng.mu.copy(), eng.lam.copy())
+    with slice_stacks(eng, 6) as stacks:
+        assert rounded_within_capacity(eng, plans, stacks) is None
+        walked = rounded_within_capacity_at(eng, stacks, prices, plans)
+    assert np.array_equal(eng.mu, held[0]) and np.array_equal(eng.lam, held[1])
+    assert within_capacity(eng, evaluate(eng, walked, np.arange(eng.n_cars)))
+    assert _schedule_problems(p, eng, walked) == []
+
+
+@pytest.mark.skipif(not can_fork(), reason="the late start is handed to the search in a forked child")
+def test_a_cold_solve_hands_the_search_the_rounded_plan_late(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """With LATE_SHARES the cold solve rounds the bundle's primal within capacity at that share of its
+    time, the search relinks with it, and the schedule says so and is valid."""
+    from solver_core.scenarios import irish
+
+    # the stronger iterations must run: on a loaded machine 8 of them may not fit the window
+    monkeypatch.setattr(scalable, "STRONG_MIN_ITERATIONS", 1)
+    monkeypatch.setattr(scalable, "LATE_SHARES", (0.4,))
+    p = irish(300, seed=3)
+    sched = scalable.solve_scalable(p, time_limit=4, target_gap=1e-4)
+    assert check_schedule(p, sched) == []
+    assert any(n.startswith("the bundle's plans rounded within capacity") for n in sched.notes), sched.notes
+    assert any(n.startswith("relinking with a second plan") for n in sched.notes), sched.notes
