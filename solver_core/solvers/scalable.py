@@ -216,6 +216,7 @@ RELINK_SEARCH = 0.55
 #: second there, as before the launch).
 LAUNCH_AFTER = 16
 LAUNCH_SHARE = 0.5
+LAUNCH_MIN_SEARCH = 4.0
 #: On a cold start with the search in a child, once each of these shares of the time left after the
 #: start plans has passed (judged after each stronger iteration), this process rounds the bundle's
 #: primal within capacity at its best prices (`lagrange.primal.rounded_within_capacity`; with
@@ -228,7 +229,6 @@ LAUNCH_SHARE = 0.5
 #: 0.5 / 0.7 / 0.6 and 0.8 no better over two runs.
 LATE_SHARES: tuple[float, ...] = (0.6,)
 LATE_ROUNDED = True
-LAUNCH_MIN_SEARCH = 4.0
 RELINK_MIN_SECONDS = 0.5
 #: The choice's MIP ends this share of that time (at least 0.1 s) before the search's deadline (set to
 #: end there, it overran by up to 0.15 s of 2.6 at 1000 Irish cars; with this margin it ended 0.01-0.05
@@ -942,7 +942,8 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         # plans within capacity for relinking, as int32
         walks = Feed(max(1, len(LATE_SHARES)) * (_rows_bytes(eng) // 2 + 4096))
         relinks = warm_start is not None
-        cut_plans = CutPlans()  # the bundle's primal (`lagrange.primal`)
+        late_due = [] if relinks else sorted(time.perf_counter() + share * remaining for share in LATE_SHARES)
+        cut_plans = CutPlans() if late_due else None  # the bundle's primal (`lagrange.primal`), for them
         child: Forked | None = None
 
         def launch(start: SimResult) -> None:
@@ -960,7 +961,6 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         if relinks or LAUNCH_AFTER <= 0:
             launch(start)
         walked = not relinks
-        late_due = [] if relinks else sorted(time.perf_counter() + share * remaining for share in LATE_SHARES)
         launch_at = time.perf_counter() + LAUNCH_SHARE * remaining
         strong_seen = 0
 
@@ -974,7 +974,7 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             if not walked:
                 walked = True
                 walks.post(capacity_walk(eng, stacks).astype(np.int32))
-            if late_due and child is not None and time.perf_counter() >= late_due[0]:
+            if late_due and cut_plans is not None and child is not None and time.perf_counter() >= late_due[0]:
                 while late_due and time.perf_counter() >= late_due[0]:
                     late_due.pop(0)
                 prices = best.prices[:2] if best.prices is not None else (eng.mu, eng.lam)
