@@ -151,16 +151,25 @@ def test_without_cut_weights_the_rounding_is_the_capacity_walk() -> None:
 
 
 @pytest.mark.skipif(not can_fork(), reason="the late start is handed to the search in a forked child")
-def test_a_cold_solve_hands_the_search_the_rounded_plan_late(monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    """With LATE_SHARES the cold solve rounds the bundle's primal within capacity at that share of its
-    time, the search relinks with it, and the schedule says so and is valid."""
+def test_cold_and_warm_solves_hand_the_search_the_rounded_plan_late(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """With LATE_SHARES a cold solve and the next tick's warm one round the bundle's primal within
+    capacity at that share of their time, the search relinks with it, and the schedules say so and
+    are valid."""
+    import dataclasses
+
+    from solver_core.rhc import advance
     from solver_core.scenarios import irish
 
     # the stronger iterations must run: on a loaded machine 8 of them may not fit the window
     monkeypatch.setattr(scalable, "STRONG_MIN_ITERATIONS", 1)
     monkeypatch.setattr(scalable, "LATE_SHARES", (0.4,))
     p = irish(300, seed=3)
-    sched = scalable.solve_scalable(p, time_limit=4, target_gap=1e-4)
-    assert check_schedule(p, sched) == []
-    assert any(n.startswith("the bundle's plans rounded within capacity") for n in sched.notes), sched.notes
-    assert any(n.startswith("relinking with a second plan") for n in sched.notes), sched.notes
+    sched, state = scalable.solve_scalable_state(p, time_limit=4, target_gap=1e-4)
+    p1 = advance(p, sched, 1)
+    p1 = dataclasses.replace(p1, cars=tuple(p1.cars) + tuple(
+        dataclasses.replace(c, id=f"new-{c.id}") for c in irish(6, seed=77).cars))
+    warm = scalable.solve_scalable(p1, time_limit=4, warm_start=state.shifted(1), target_gap=1e-4)
+    for problem, solved in ((p, sched), (p1, warm)):
+        assert check_schedule(problem, solved) == []
+        assert any(n.startswith("the bundle's plans rounded within capacity") for n in solved.notes), solved.notes
+        assert any(n.startswith("relinking with a second plan") for n in solved.notes), solved.notes

@@ -171,8 +171,8 @@ def test_a_target_met_while_the_second_plan_is_searched_ends_the_search_without_
 @pytest.mark.skipif(not can_fork(), reason="relinking runs with the search in a forked child")
 def test_a_warm_solve_relinks(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """On a warm start the solve hands the search child the capacity walk at the previous prices
-    and says what relinking did; the schedule is valid (cold solves relink only with their late
-    rounded plan, none here)."""
+    and says what relinking did; the schedule is valid (the late rounded plan, which both would
+    relink with, is off here: the cold solve does not relink)."""
     import dataclasses
 
     from solver_core.rhc import advance

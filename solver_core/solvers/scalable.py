@@ -185,8 +185,8 @@ POST_EVERY = 0.05
 #: cold solve's gap no shorter (median 0.90 of the cold time against 0.86: the search from the replay
 #: waits while the second plan is searched). Relinking only after a first round of sweeps from the
 #: replay gained nothing (41064 on average against 41052 without, 40978 at once), it then has too
-#: little time left. Not with this walk on a cold start (there the second plan comes later and
-#: from better prices: LATE_SHARES): there the search from the selfish plan
+#: little time left. Not with this walk on a cold start (there the second plan comes later, from
+#: better prices, as it does on a warm start after this one: LATE_SHARES): there the search from the selfish plan
 #: has not converged when the walk is ready (after 1.9-2.5 s of the child's 4 s) and every second of
 #: it counts; relinking from a walk at 30 / 40 % of the child's window gave plans 100-350 dearer
 #: (seeds 1-3, twice), though, from the same plans searched alone on one core, the choice between the
@@ -217,8 +217,8 @@ RELINK_SEARCH = 0.55
 LAUNCH_AFTER = 16
 LAUNCH_SHARE = 0.5
 LAUNCH_MIN_SEARCH = 4.0
-#: On a cold start with the search in a child, once each of these shares of the time left after the
-#: start plans has passed (judged after each stronger iteration), this process rounds the bundle's
+#: With the search in a child, once each of these shares of the time left after the start plans
+#: has passed (judged after each stronger iteration), this process rounds the bundle's
 #: primal within capacity at its best prices (`lagrange.primal.rounded_within_capacity`; with
 #: LATE_ROUNDED False the capacity walk of every car at those prices instead) and hands it to the
 #: child, which searches from it and chooses between the two plans (`relink`). The search from the
@@ -226,7 +226,9 @@ LAUNCH_MIN_SEARCH = 4.0
 #: 2000 cars, seeds 1-2, in turn (docs/scalable.md): Sioux Falls 99567 / 104286 rounded at 0.6
 #: against 99878 / 105551 walked and 102701 / 108135 without; Irish 88626 / 86220 against 89401 /
 #: 86389 and 89431 / 86601; 1000 Irish cars in 5 s -267 / +142 / -184 on average (seeds 1-3). At
-#: 0.5 / 0.7 / 0.6 and 0.8 no better over two runs.
+#: 0.5 / 0.7 / 0.6 and 0.8 no better over two runs. On a warm start too, after the relinking with
+#: the first slices' walk (the next tick, 15 s, target 0, two pairs each): 2000 Irish cars -178 /
+#: -202, 2000 Sioux Falls cars -48 / -168; 1000 Irish cars in 5 s +26 on average over six pairs.
 LATE_SHARES: tuple[float, ...] = (0.6,)
 LATE_ROUNDED = True
 RELINK_MIN_SECONDS = 0.5
@@ -940,9 +942,9 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         latest = LatestValue(_rows_bytes(eng))
         feed = Feed(FEED_PLANS * _rows_bytes(eng) // 2)  # the stronger iterations' plans, as int32
         # plans within capacity for relinking, as int32
-        walks = Feed(max(1, len(LATE_SHARES)) * (_rows_bytes(eng) // 2 + 4096))
+        walks = Feed((1 + len(LATE_SHARES)) * (_rows_bytes(eng) // 2 + 4096))
         relinks = warm_start is not None
-        late_due = [] if relinks else sorted(time.perf_counter() + share * remaining for share in LATE_SHARES)
+        late_due = sorted(time.perf_counter() + share * remaining for share in LATE_SHARES)
         cut_plans = CutPlans() if late_due else None  # the bundle's primal (`lagrange.primal`), for them
         child: Forked | None = None
 
@@ -967,8 +969,9 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         def slices_done(stacks: list[np.ndarray]) -> None:
             """After each stronger iteration, the cars walked within capacity along its slices: on a
             warm start the first slices' walk handed to the child (relinking), on a cold start the
-            child launched from a walk at the best prices once it is due, and later (LATE_SHARES) the
-            bundle's plans rounded within capacity at the best prices handed to it (relinking)."""
+            child launched from a walk at the best prices once it is due; on either, later
+            (LATE_SHARES), the bundle's plans rounded within capacity at the best prices handed to it
+            (relinking)."""
             nonlocal walked, strong_seen
             strong_seen += 1
             if not walked:
