@@ -1,7 +1,7 @@
 """The local search alone, from the selfish start or from a plan of the price iterations: the plan
 cost it reaches, for waiting prices.
 
-The scalable solver's plan comes from its local search (`solver_core.solvers.scalable._search`: one
+The scalable solver's plan comes from its local search (`solver_core.solvers.scalable.local_search`: one
 sweep of destination batches, then sweeps of station batches and destination batches in turn, ruin
 and recreate once they converge), each batch of cars re-planned by a small DP with a waiting step
 priced at the true increment w(2W+1) as if each car had waited `WAIT_AHEAD` steps more than it has
@@ -50,7 +50,7 @@ from solver_core.lagrange.strong import slice_stacks, strong_prices  # noqa: E40
 from solver_core.lagrange.waited import capacity_walk, ruin_recreate  # noqa: E402
 from solver_core.scenarios import SCENARIOS  # noqa: E402
 from solver_core.solvers.common import split_cars  # noqa: E402
-from solver_core.solvers.scalable import _init_prices_from, _search  # noqa: E402
+from solver_core.solvers.scalable import init_prices_from, local_search  # noqa: E402
 from solver_core.solvers.selfish import start_plans  # noqa: E402
 
 #: waited steps of the stronger iterations behind the walk (what the solver tracked at 1000 Irish cars)
@@ -59,7 +59,7 @@ WALK_CAP = 8
 
 def search(eng: Engine, start: SimResult, seconds: float) -> SimResult:
     """The solver's local search from `start` for `seconds` (the plan it ends with, priced)."""
-    out = _search(eng, start, time.perf_counter() + seconds, never, last=True)
+    out = local_search(eng, start, time.perf_counter() + seconds, never, last=True)
     return evaluate(eng, out.rows, np.arange(eng.n_cars))
 
 
@@ -67,7 +67,7 @@ def walk_start(eng: Engine, selfish: SimResult, iterations: int, cap: int = WALK
     """The plan within capacity of the stronger price iterations' slices after `iterations` of them
     from prices set from the selfish plan (the solver starts them from its ordinary iterations'), at
     the prices of their best bound, priced, and the seconds the iterations took."""
-    _init_prices_from(eng, selfish)
+    init_prices_from(eng, selfish)
     started = time.perf_counter()
     strong_prices(eng, (eng.mu.copy(), eng.lam.copy()), started + 600.0, lambda: selfish.cost,
                   cap=cap, max_iterations=iterations)

@@ -31,7 +31,7 @@ def _generated(p: Problem, iterations: int = 8) -> tuple[Engine, np.ndarray, lis
     price iterations (waiting exact per plan) from the selfish plan's prices."""
     eng, rows = selfish_engine(p)
     plan = evaluate(eng, rows, np.arange(eng.n_cars))
-    scalable._init_prices_from(eng, plan)
+    scalable.init_prices_from(eng, plan)
     generated: list[np.ndarray] = []
     strong_prices(eng, (eng.mu.copy(), eng.lam.copy()), time.perf_counter() + 60, lambda: plan.cost, cap=6,
                   max_iterations=iterations, on_plans=lambda r: generated.append(r.copy()))
@@ -134,7 +134,7 @@ def test_the_search_lowers_the_cost_and_its_plan_passes_the_checker(monkeypatch)
 
 
 def test_the_solvers_search_takes_the_generated_plans_as_they_come(monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    """`scalable._search` handed the stronger iterations' plans one at a time (as the price iterations
+    """`scalable.local_search` handed the stronger iterations' plans one at a time (as the price iterations
     post them, `ready` saying one is waiting) runs the MIPs over them: some choices are accepted, the
     plan is no dearer than its start and passes the plan checker; without plans it runs none."""
     monkeypatch.setattr(scalable, "ruin_recreate", lambda eng, plan, *a, **k: (plan, 0))  # not timed here
@@ -150,7 +150,7 @@ def test_the_solvers_search_takes_the_generated_plans_as_they_come(monkeypatch) 
         taken.extend(out)
         return out
 
-    out = scalable._search(eng, start, time.perf_counter() + 60, lambda plan: False, last=True, plans=plans,
+    out = scalable.local_search(eng, start, time.perf_counter() + 60, lambda plan: False, last=True, plans=plans,
                            ready=lambda: bool(handed))
     found, chosen, pooled = out.rows, out.mip_choices, out.pooled
     assert chosen > 0 and len(taken) >= 2 and pooled > eng.n_cars
@@ -161,7 +161,7 @@ def test_the_solvers_search_takes_the_generated_plans_as_they_come(monkeypatch) 
                               status=Status(TerminationCondition.FEASIBLE, "search"), objective=None,
                               bound=None, wall_seconds=0.0, notes=[])
     assert check_schedule(p, sched) == []
-    alone = scalable._search(eng, start, time.perf_counter() + 60, lambda plan: False, last=True)
+    alone = scalable.local_search(eng, start, time.perf_counter() + 60, lambda plan: False, last=True)
     assert alone.mip_choices == 0 and alone.pooled == 0 and alone.relinked is None
 
 
@@ -173,7 +173,7 @@ def test_the_search_adds_plans_only_while_its_time_lasts(monkeypatch) -> None:  
     start = evaluate(eng, rows, np.arange(eng.n_cars))
     handed = [generated[0]] * 20_000
     started = time.perf_counter()
-    scalable._search(eng, start, started + 0.3, lambda plan: False, last=True,
+    scalable.local_search(eng, start, started + 0.3, lambda plan: False, last=True,
                      plans=lambda: [handed.pop() for _ in range(len(handed))], ready=lambda: False)
     assert time.perf_counter() - started < 2.0
 

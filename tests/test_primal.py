@@ -101,7 +101,7 @@ def test_the_rounding_takes_out_the_lightest_plans_at_full_plugs_and_walks_them_
     p = congested_sioux_falls()
     eng, rows0 = selfish_engine(p)
     selfish = evaluate(eng, rows0, np.arange(eng.n_cars))
-    scalable._init_prices_from(eng, selfish)
+    scalable.init_prices_from(eng, selfish)
     plans = _iterated(eng, selfish.cost, 8)
     rows, share = heaviest_plans(eng.n_cars, plans)
     over = evaluate(eng, rows, np.arange(eng.n_cars), cost=False).U - eng.S_all[:, None]
@@ -135,7 +135,7 @@ def test_without_cut_weights_the_rounding_is_the_capacity_walk() -> None:
     p = congested_sioux_falls()
     eng, rows0 = selfish_engine(p)
     selfish = evaluate(eng, rows0, np.arange(eng.n_cars))
-    scalable._init_prices_from(eng, selfish)
+    scalable.init_prices_from(eng, selfish)
     prices = (eng.mu.copy(), eng.lam.copy())
     plans = CutPlans()
     strong_prices(eng, prices, time.perf_counter() + 60, lambda: selfish.cost, cap=6, max_iterations=4,

@@ -31,7 +31,7 @@ def _two_plans(p: Problem) -> tuple[Engine, np.ndarray, np.ndarray]:
     last of 6 stronger price iterations from the selfish plan's prices (both within capacity)."""
     eng, rows = selfish_engine(p)
     plan = evaluate(eng, rows, np.arange(eng.n_cars))
-    scalable._init_prices_from(eng, plan)
+    scalable.init_prices_from(eng, plan)
     walks: list[np.ndarray] = []
     strong_prices(eng, (eng.mu.copy(), eng.lam.copy()), time.perf_counter() + 60, lambda: plan.cost, cap=6,
                   max_iterations=6, on_slices=lambda stacks: walks.append(capacity_walk(eng, stacks)))
@@ -125,7 +125,7 @@ def test_the_search_relinks_with_each_second_plan_once() -> None:
             handed.append(walk.copy())  # a later second plan, ready at the next look
         return out
 
-    out = scalable._search(eng, start, time.perf_counter() + 3.0, lambda plan: False, last=True,
+    out = scalable.local_search(eng, start, time.perf_counter() + 3.0, lambda plan: False, last=True,
                            second=second, second_ready=lambda: True)
     assert calls == [1, 1, 0]  # each plan taken once, then the empty take ends them
     assert out.relinked is not None
@@ -160,7 +160,7 @@ def test_a_target_met_while_the_second_plan_is_searched_ends_the_search_without_
         return len(judged) > 2 and plan.cost <= start.cost
 
     t = time.perf_counter()
-    out = scalable._search(eng, start, t + 20.0, enough, last=True, second=second, second_ready=lambda: True)
+    out = scalable.local_search(eng, start, t + 20.0, enough, last=True, second=second, second_ready=lambda: True)
     assert len(taken) == 1 and out.relinked is None  # no choice between the two plans
     assert len(judged) > 2  # the stop rule was met after the second plan was taken, not when it was
     assert time.perf_counter() - t < 10.0  # not the search's 20 s

@@ -222,7 +222,7 @@ def test_ruin_and_recreate_is_not_starved_by_plans_that_keep_coming(monkeypatch)
     _, eng, start = _two_plugs_four_cars()
     local, _ = improve(eng, start, time.perf_counter() + 30, batch=8)  # the group search is stuck here
     rows = plan_rows(local)
-    out = scalable._search(eng, local, time.perf_counter() + 3.0, lambda plan: False, last=True,
+    out = scalable.local_search(eng, local, time.perf_counter() + 3.0, lambda plan: False, last=True,
                            plans=lambda: [rows.copy()], ready=lambda: True)
     assert out.lns_moves >= 1
     found = evaluate(eng, out.rows, np.arange(eng.n_cars))
@@ -331,7 +331,7 @@ def test_search_in_a_child_process_and_in_one(data_dir, monkeypatch) -> None:  #
     def broken(*args, **kw):  # type: ignore[no-untyped-def]
         raise ValueError("search broke")
 
-    monkeypatch.setattr(scalable, "_search", broken)
+    monkeypatch.setattr(scalable, "local_search", broken)
     s, _ = solve_scalable_state(p, time_limit=3, parallel=True)
     _valid(p, s)
     assert s.objective <= base + 1e-6 * abs(base)
@@ -351,13 +351,13 @@ def test_an_overrunning_search_child_leaves_its_last_posted_plan(data_dir, monke
     p = irish(300, seed=2)
     base = solve_selfish_cheapest(p).objective
     assert base is not None
-    real = scalable._search
+    real = scalable.local_search
 
     def overrunning(*args, **kw):  # type: ignore[no-untyped-def]
         real(*args, **kw)  # posts each better plan (POST_EVERY 0 below) ...
         time.sleep(60)  # ... and never answers
 
-    monkeypatch.setattr(scalable, "_search", overrunning)
+    monkeypatch.setattr(scalable, "local_search", overrunning)
     monkeypatch.setattr(scalable, "POST_EVERY", 0.0)
     started = time.perf_counter()
     s, _ = solve_scalable_state(p, time_limit=3, parallel=True)

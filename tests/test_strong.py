@@ -47,7 +47,7 @@ def test_spare_slice_memory_gives_the_iterations_of_fresh_memory(data_dir) -> No
     gets memory of its own."""
     eng, rows = selfish_engine(congested_sioux_falls())
     plan = evaluate(eng, rows, np.arange(eng.n_cars))
-    scalable._init_prices_from(eng, plan)
+    scalable.init_prices_from(eng, plan)
     center = (eng.mu.copy(), eng.lam.copy())
 
     def run() -> list[float]:
@@ -106,7 +106,7 @@ def test_compiled_walks_match_the_python_reference(data_dir, case) -> None:  # t
         assert all(np.array_equal(a, b) for a, b in zip(got, best_responses(far_eng, stacks, reference=True),
                                                          strict=True))
     plan = evaluate(eng, rows, np.arange(eng.n_cars))
-    scalable._init_prices_from(eng, plan)
+    scalable.init_prices_from(eng, plan)
     rng = np.random.default_rng(3)
     waits = 0
     for trial in range(4):
@@ -172,7 +172,7 @@ def test_iterations_lift_the_bound_above_the_price_iterations(data_dir) -> None:
     p = congested_sioux_falls()
     eng, rows = selfish_engine(p)
     plan = evaluate(eng, rows, np.arange(eng.n_cars))
-    scalable._init_prices_from(eng, plan)
+    scalable.init_prices_from(eng, plan)
     center = (eng.mu.copy(), eng.lam.copy())
     at_center = waited_bound(eng, 8)[0]
     st = strong_prices(eng, center, time.perf_counter() + 60, lambda: plan.cost, cap=8, max_iterations=30)
@@ -222,7 +222,7 @@ def test_queue_prices_are_the_waiting_a_plug_step_spares_the_queue(data_dir) -> 
     want = np.zeros((1, eng.H))
     want[0, :5], want[0, 5:10] = 1.6, 2.1
     assert np.allclose(scalable.queue_prices(eng, plan), want)
-    scalable._init_prices_from(eng, plan)
+    scalable.init_prices_from(eng, plan)
     target = eng.rho * eng.S_all[:, None]
     deviation = np.where(target < plan.U, eng.C, np.where(target > plan.U, -eng.C, 0.0))
     assert np.allclose(eng.lam, deviation + want)
@@ -251,7 +251,7 @@ def test_cold_stronger_iterations_start_from_the_selfish_plans_queue_prices(data
     selfish = evaluate(eng, plan_rows(start_plans(eng.disc, eng.setups, {})[0]), np.arange(eng.n_cars))
     queued = scalable.queue_prices(eng, selfish)
     assert queued.max() > 0  # the selfish plan queues at some full station
-    scalable._init_prices_from(eng, selfish)
+    scalable.init_prices_from(eng, selfish)
     assert np.array_equal(mu, eng.mu) and np.array_equal(lam, eng.lam)
 
 

@@ -333,7 +333,7 @@ class _Best:
         self.shared[1] = lower
 
 
-def _init_prices_from(eng: Engine, sim: SimResult) -> None:
+def init_prices_from(eng: Engine, sim: SimResult) -> None:
     """Prices that make the plan `sim` look locally consistent: congestion at the marginal cost of the
     observed flows, stations at +-C by the side of rho*S they are on (and above it when full), plus,
     where a full station has cars waiting, what a plug-step there is worth to them (`queue_prices`)."""
@@ -426,7 +426,7 @@ def _take_step(eng: Engine, best: _Best, dual: _Dual) -> None:
     lower, improved, vs, us, wst = dual.pending
     dual.pending = None
     if dual.init_prices:
-        _init_prices_from(eng, best.sim)
+        init_prices_from(eng, best.sim)
         dual.init_prices = False
         return
     dual.stall = 0 if improved else dual.stall + 1
@@ -602,7 +602,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
             # station prices stay near +-C, far from what queues call for (5 s at 1000 Irish cars,
             # seeds 1-3: bounds +190 / +213 / +252 on average); the selfish plan's queues are where
             # the demand for plugs shows uncoordinated. The engine's prices go back to the dual's below
-            _init_prices_from(eng, selfish)
+            init_prices_from(eng, selfish)
             center = (eng.mu.copy(), eng.lam.copy())
         else:
             # from the prices of the best bound so far: the previous tick's, where its waited-steps
@@ -689,7 +689,7 @@ def _rows_bytes(eng: Engine) -> int:
 
 @dataclass
 class SearchOutcome:
-    """What the local search (`_search`) returns: the plan's decision rows, group re-plans, MIP
+    """What the local search (`local_search`) returns: the plan's decision rows, group re-plans, MIP
     choices and ruin-and-recreate moves accepted, plans in its pool, and what relinking did (None:
     no second plan came in time)."""
 
@@ -701,7 +701,7 @@ class SearchOutcome:
     relinked: Relinked | None = None
 
 
-def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimResult], bool], *,
+def local_search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimResult], bool], *,
             last: bool, plans: Callable[[], list[np.ndarray]] | None = None,
             ready: Callable[[], bool] | None = None, second: Callable[[], list[np.ndarray]] | None = None,
             second_ready: Callable[[], bool] | None = None) -> SearchOutcome:
@@ -764,7 +764,7 @@ def _search(eng: Engine, start: SimResult, until: float, enough: Callable[[SimRe
         # the plan searched so far is judged again as the bound rises meanwhile (only the second search's
         # plans were, and then the choice's MIP ran whatever their gap: warm solves at 1000 Irish cars
         # whose plans had met their target went on to 3.7-4.4 s of their 5)
-        branch = _search(eng, other, time.perf_counter() + RELINK_SEARCH * left,
+        branch = local_search(eng, other, time.perf_counter() + RELINK_SEARCH * left,
                          lambda found: enough(found) or enough(plan), last=True)
         searched = evaluate(eng, branch.rows, np.arange(eng.n_cars))
         if enough(plan) or enough(searched):  # the target met: the cheaper, with no choice between them
@@ -951,7 +951,7 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         def launch(start: SimResult) -> None:
             """The search child forked now, from `start`, for the rest of the budget."""
             nonlocal child
-            child = Forked(lambda: _search(eng, start, deadline - CHILD_MARGIN * remaining,
+            child = Forked(lambda: local_search(eng, start, deadline - CHILD_MARGIN * remaining,
                                            _enough(target_gap, shared, latest, POST_EVERY * remaining), last=True,
                                            plans=feed.take, ready=feed.ready,
                                            second=walks.take if relinks or LATE_SHARES else None,
@@ -1065,7 +1065,7 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         def search(until: float, *, last: bool = False) -> tuple[int, int, int, int]:
             if _gap(best) <= target_gap or best.sim is None:
                 return 0, 0, 0, 0
-            out = _search(eng, best.sim, until, _enough(target_gap, best.shared), last=last, plans=taken)
+            out = local_search(eng, best.sim, until, _enough(target_gap, best.shared), last=last, plans=taken)
             _offer(best, evaluate(eng, out.rows, np.arange(eng.n_cars)))
             return out.replans, out.mip_choices, out.lns_moves, out.pooled
 
