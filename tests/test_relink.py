@@ -135,6 +135,29 @@ def test_the_search_relinks_with_each_second_plan_once() -> None:
     assert _schedule_problems(p, eng, out.rows) == []
 
 
+def test_plans_too_far_apart_are_not_chosen_between(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """With RELINK_APART at 0 any two plans of different cost are too far apart: no MIP chooses
+    between them, the cheaper is searched on, and the outcome says so."""
+    monkeypatch.setattr(scalable, "RELINK_APART", 0.0)
+    p = congested_sioux_falls()
+    eng, rows, walk = _two_plans(p)
+    start = evaluate(eng, rows, np.arange(eng.n_cars))
+    handed = [walk]
+
+    def second() -> list[np.ndarray]:
+        out = handed[:]
+        handed.clear()
+        return out
+
+    out = scalable.local_search(eng, start, time.perf_counter() + 3.0, lambda plan: False, last=True,
+                                second=second, second_ready=lambda: True)
+    assert out.relinked is not None and out.relinked.apart and out.relinked.chosen is None
+    assert "too far apart" in out.relinked.describe()
+    plan = evaluate(eng, out.rows, np.arange(eng.n_cars))
+    assert plan.cost <= min(out.relinked.current, out.relinked.partner) + 1e-9 and within_capacity(eng, plan)
+    assert _schedule_problems(p, eng, out.rows) == []
+
+
 def test_a_target_met_while_the_second_plan_is_searched_ends_the_search_without_a_choice() -> None:
     """The stop rule becomes true for the plan searched so far once the second plan is taken (as when
     the bound rises meanwhile): the second search stops at once and no MIP chooses between the two

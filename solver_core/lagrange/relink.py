@@ -13,6 +13,7 @@ where one over the price iterations' plans (which exceed capacity together) find
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,11 +31,17 @@ class Relinked:
     current: float
     partner: float
     chosen: float | None
+    seconds: float = 0.0  # the choice's own time (its MIP's model and solve)
+    cars: int = 0  # the cars whose two plans differ, which choose
+    apart: bool = False  # no choice made: the plans' costs too far apart, the cheaper kept
 
     def describe(self) -> str:
         """One line for the schedule's notes."""
         head = f"relinking with a second plan ({self.partner:.2f}, the search's {self.current:.2f}): "
-        return head + ("no cheaper choice" if self.chosen is None else f"{self.chosen:.2f}")
+        if self.apart:
+            return head + "too far apart to choose between, the cheaper kept"
+        return head + ("no cheaper choice" if self.chosen is None else f"{self.chosen:.2f}") + (
+            f" ({self.cars} cars chose in {self.seconds:.2f} s)")
 
 
 def choose_between(eng: Engine, cur: SimResult, rows: np.ndarray, partner: np.ndarray, deadline: float
@@ -43,13 +50,14 @@ def choose_between(eng: Engine, cur: SimResult, rows: np.ndarray, partner: np.nd
     capacity too) and the best plan made of each car's plan in one or the other, as HiGHS finds it by
     `deadline` (perf_counter seconds) from the choice of `rows` (taken only within every station's
     chargers, which the MIP's rows hold); and a summary. Only the cars whose two plans differ choose."""
+    started = time.perf_counter()
     cars = np.arange(eng.n_cars)
     other = evaluate(eng, partner, cars)
     differ = differing_cars(eng.n_cars, rows, partner)
     pool = PlanPool(eng)
     pool.add(partner[np.isin(partner[:, 0], differ)])
     choice = choose_plans(eng, cur, rows, differ, pool, np.inf, deadline) if differ.size else None
-    summary = Relinked(cur.cost, other.cost, None)
+    summary = Relinked(cur.cost, other.cost, None, time.perf_counter() - started, int(differ.size))
     best = other if other.cost < cur.cost and within_capacity(eng, other) else cur
     if choice is not None:
         found = evaluate(eng, choice.rows, cars)

@@ -232,6 +232,12 @@ LAUNCH_MIN_SEARCH = 4.0
 LATE_SHARES: tuple[float, ...] = (0.6,)
 LATE_ROUNDED = True
 RELINK_MIN_SECONDS = 0.5
+#: The choice between the two plans is skipped where the dearer costs more than this share above the
+#: cheaper (the cheaper is searched on): at 2000 cars its MIP took 1.46-1.65 s of the 5.5 s left after
+#: the late rounding. Over this session's solves it found a cheaper combination with the plans
+#: 0.24-0.96 % apart (-0.2 to -143; -197 between two searched roundings 0.7 % apart at 2000 Sioux
+#: Falls cars), nothing in eight others 0.43-3.8 % apart (1.01 % and 3.8 % among them).
+RELINK_APART = 0.01
 #: The choice's MIP ends this share of that time (at least 0.1 s) before the search's deadline (set to
 #: end there, it overran by up to 0.15 s of 2.6 at 1000 Irish cars; with this margin it ended 0.01-0.05
 #: s past its own deadline, before the search's).
@@ -765,9 +771,13 @@ def local_search(eng: Engine, start: SimResult, until: float, enough: Callable[[
         # plans were, and then the choice's MIP ran whatever their gap: warm solves at 1000 Irish cars
         # whose plans had met their target went on to 3.7-4.4 s of their 5)
         branch = local_search(eng, other, time.perf_counter() + RELINK_SEARCH * left,
-                         lambda found: enough(found) or enough(plan), last=True)
+                              lambda found: enough(found) or enough(plan), last=True)
         searched = evaluate(eng, branch.rows, np.arange(eng.n_cars))
         if enough(plan) or enough(searched):  # the target met: the cheaper, with no choice between them
+            return min(plan, searched, key=lambda found: found.cost)
+        cheaper, dearer = sorted((plan.cost, searched.cost))
+        if dearer > (1.0 + RELINK_APART) * cheaper:  # too far apart to combine: the cheaper, searched on
+            relinked = Relinked(plan.cost, searched.cost, None, apart=True)
             return min(plan, searched, key=lambda found: found.cost)
         # HiGHS may overrun its time limit by a little, and the choice is priced after it
         found, relinked = choose_between(eng, plan, plan_rows(plan), branch.rows,
