@@ -23,6 +23,7 @@ from solver_core.lagrange.primal import (
 )
 from solver_core.lagrange.relink import within_capacity
 from solver_core.lagrange.strong import slice_stacks, strong_prices
+from solver_core.lagrange.waited import capacity_walk_at
 from solver_core.solvers import scalable
 from tests.relaxation_cases import congested_sioux_falls, selfish_engine
 from tests.test_bundle import _pwl
@@ -85,11 +86,16 @@ def test_each_car_takes_the_plan_with_the_most_weight_identical_plans_adding_up(
 
 
 def _iterated(eng: Engine, plan_cost: float, iterations: int) -> CutPlans:
-    """The cut plans after `iterations` stronger iterations from the engine's prices (6 waited steps)."""
+    """The cut plans after `iterations` stronger iterations from the engine's prices (6 waited steps);
+    each held under its iteration's number is that iteration's best responses (`on_plans`)."""
     plans = CutPlans()
+    seen: list[np.ndarray] = []
     out = strong_prices(eng, (eng.mu.copy(), eng.lam.copy()), time.perf_counter() + 60, lambda: plan_cost, cap=6,
-                        max_iterations=iterations, cut_plans=plans)
-    assert out.iterations == iterations and plans.weights
+                        max_iterations=iterations, cut_plans=plans, on_plans=lambda rows: seen.append(rows.copy()))
+    assert out.iterations == iterations == len(seen) and plans.weights
+    assert {i for i, _ in plans.weights} <= set(plans.rows) <= set(range(iterations))
+    for i, rows in plans.rows.items():
+        assert np.array_equal(rows, seen[i][np.argsort(seen[i][:, 0], kind="stable")])
     return plans
 
 
@@ -145,6 +151,7 @@ def test_without_cut_weights_the_rounding_is_the_capacity_walk() -> None:
     with slice_stacks(eng, 6) as stacks:
         assert rounded_within_capacity(eng, plans, stacks) is None
         walked = rounded_within_capacity_at(eng, stacks, prices, plans)
+        assert np.array_equal(walked, capacity_walk_at(eng, stacks, prices))
     assert np.array_equal(eng.mu, held[0]) and np.array_equal(eng.lam, held[1])
     assert within_capacity(eng, evaluate(eng, walked, np.arange(eng.n_cars)))
     assert _schedule_problems(p, eng, walked) == []

@@ -20,7 +20,7 @@ import numpy as np
 from solver_core.lagrange.core import K_CHARGE, Engine
 from solver_core.lagrange.improve import evaluate
 from solver_core.lagrange.poolmip import row_fingerprints
-from solver_core.lagrange.waited import capacity_walk, walk_waited
+from solver_core.lagrange.waited import capacity_walk, walk_at, walk_waited
 
 
 @dataclass
@@ -116,14 +116,12 @@ def rounded_within_capacity(eng: Engine, plans: CutPlans, stacks: list[np.ndarra
 
 def rounded_within_capacity_at(eng: Engine, stacks: list[np.ndarray], prices: tuple[np.ndarray, np.ndarray],
                                plans: CutPlans) -> np.ndarray:
-    """`rounded_within_capacity` along slices at the prices (mu, lam) `prices`, computed into `stacks`
-    (overwritten; the engine's own prices are left as they were); where no cut weights are held, every
-    car walked within capacity along them (`waited.capacity_walk`)."""
-    held = eng.mu, eng.lam
-    eng.mu, eng.lam = prices[0].copy(), prices[1].copy()
-    try:
-        eng.waited_values(stacks[0].shape[0] - 1, into=stacks)
+    """`rounded_within_capacity` along slices at the prices (mu, lam) `prices` (`waited.walk_at`: into
+    `stacks`, the engine's prices kept); where no cut weights are held, every car walked within
+    capacity along them (`waited.capacity_walk`)."""
+
+    def rounded(eng: Engine, stacks: list[np.ndarray]) -> np.ndarray:
         rows = rounded_within_capacity(eng, plans, stacks)
         return capacity_walk(eng, stacks) if rows is None else rows
-    finally:
-        eng.mu, eng.lam = held
+
+    return walk_at(eng, stacks, prices, rounded)

@@ -233,7 +233,7 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
         if on_plans is not None:
             on_plans(rows)
         if cut_plans is not None and method == "bundle":
-            cut_plans.record(best.iterations - 1, rows)  # the number of the cut this iteration adds
+            cut_plans.record(0 if bundle is None else bundle.added, rows)  # the number of the cut it adds
         if on_slices is not None:
             on_slices(stacks)
         g_mu = v - v_star if eng.w_cong > 0 else np.zeros_like(eng.mu)

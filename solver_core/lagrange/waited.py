@@ -150,16 +150,22 @@ def capacity_walk(eng: Engine, stacks: list[np.ndarray]) -> np.ndarray:
     return np.concatenate(parts) if parts else np.zeros((0, 6), dtype=np.int64)
 
 
-def capacity_walk_at(eng: Engine, stacks: list[np.ndarray], prices: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-    """`capacity_walk` along slices at the prices (mu, lam) `prices`, computed into `stacks` (their
+def walk_at(eng: Engine, stacks: list[np.ndarray], prices: tuple[np.ndarray, np.ndarray],
+            walk: Callable[[Engine, list[np.ndarray]], np.ndarray]) -> np.ndarray:
+    """`walk(eng, stacks)` along slices at the prices (mu, lam) `prices`, computed into `stacks` (their
     contents are overwritten; the engine's own prices are left as they were)."""
     held = eng.mu, eng.lam
     eng.mu, eng.lam = prices[0].copy(), prices[1].copy()
     try:
         eng.waited_values(stacks[0].shape[0] - 1, into=stacks)
-        return capacity_walk(eng, stacks)
+        return walk(eng, stacks)
     finally:
         eng.mu, eng.lam = held
+
+
+def capacity_walk_at(eng: Engine, stacks: list[np.ndarray], prices: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """`capacity_walk` along slices at the prices (mu, lam) `prices` (`walk_at`)."""
+    return walk_at(eng, stacks, prices, capacity_walk)
 
 
 def _reinsert(eng: Engine, cur: SimResult, rows: np.ndarray, order: np.ndarray,

@@ -218,19 +218,18 @@ LAUNCH_AFTER = 16
 LAUNCH_SHARE = 0.5
 LAUNCH_MIN_SEARCH = 4.0
 #: With the search in a child, once each of these shares of the time left after the start plans
-#: has passed (judged after each stronger iteration), this process rounds the bundle's
-#: primal within capacity at its best prices (`lagrange.primal.rounded_within_capacity`; with
-#: LATE_ROUNDED False the capacity walk of every car at those prices instead) and hands it to the
-#: child, which searches from it and chooses between the two plans (`relink`). The search from the
-#: selfish plan or an early walk converges to plans the price iterations' later prices beat: 15 s at
-#: 2000 cars, seeds 1-2, in turn (docs/scalable.md): Sioux Falls 99567 / 104286 rounded at 0.6
-#: against 99878 / 105551 walked and 102701 / 108135 without; Irish 88626 / 86220 against 89401 /
-#: 86389 and 89431 / 86601; 1000 Irish cars in 5 s -267 / +142 / -184 on average (seeds 1-3). At
-#: 0.5 / 0.7 / 0.6 and 0.8 no better over two runs. On a warm start too, after the relinking with
-#: the first slices' walk (the next tick, 15 s, target 0, two pairs each): 2000 Irish cars -178 /
-#: -202, 2000 Sioux Falls cars -48 / -168; 1000 Irish cars in 5 s +26 on average over six pairs.
+#: has passed (judged after each stronger iteration), this process rounds the bundle's primal within
+#: capacity at its best prices (`lagrange.primal.rounded_within_capacity`) and hands it to the child,
+#: which searches from it and chooses between the two plans (`relink`). The search from the selfish
+#: plan or an early walk converges to plans the price iterations' later prices beat: 15 s at 2000
+#: cars, seeds 1-2, in turn (docs/scalable.md): Sioux Falls 99567 / 104286 rounded at 0.6 against
+#: 99878 / 105551 with every car walked at those prices instead and 102701 / 108135 without; Irish
+#: 88626 / 86220 against 89401 / 86389 and 89431 / 86601; 1000 Irish cars in 5 s -267 / +142 / -184
+#: on average (seeds 1-3, three runs against two), within the runs' spread. At 0.5 / 0.7 / 0.6 and
+#: 0.8 no better over two runs. On a warm start too, after the relinking with the first slices' walk
+#: (the next tick, 15 s, target 0, two pairs each): 2000 Irish cars -178 / -202, 2000 Sioux Falls cars
+#: -48 / -168; 1000 Irish cars in 5 s +26 on average over six pairs.
 LATE_SHARES: tuple[float, ...] = (0.6,)
-LATE_ROUNDED = True
 RELINK_MIN_SECONDS = 0.5
 #: The choice between the two plans is skipped where the dearer costs more than this share above the
 #: cheaper (the cheaper is searched on): at 2000 cars its MIP took 1.46-1.65 s of the 5.5 s left after
@@ -362,7 +361,8 @@ def queue_prices(eng: Engine, sim: SimResult) -> np.ndarray:
     out = np.zeros((eng.st_all.size, eng.H))
     if eng.w_wait <= 0 or not eng.st_all.size or not sim.decisions:
         return out
-    car, k, kind, node = (np.concatenate([d[i] for d in sim.decisions]) for i in (0, 1, 2, 4))
+    rows = plan_rows(sim)
+    car, k, kind, node = rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 4]
     row = eng.st_row[node]
     at = (kind == K_WAIT) & (row >= 0)
     car, k, row = car[at], k[at], row[at]
@@ -987,21 +987,20 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             if not walked:
                 walked = True
                 walks.post(capacity_walk(eng, stacks).astype(np.int32))
+            prices = best.prices[:2] if best.prices is not None else (eng.mu, eng.lam)
             if late_due and cut_plans is not None and child is not None and time.perf_counter() >= late_due[0]:
                 while late_due and time.perf_counter() >= late_due[0]:
                     late_due.pop(0)
-                prices = best.prices[:2] if best.prices is not None else (eng.mu, eng.lam)
-                late_rows = (rounded_within_capacity_at(eng, stacks, prices, cut_plans) if LATE_ROUNDED
-                             else capacity_walk_at(eng, stacks, prices))
+                what = ("the bundle's plans rounded within capacity" if cut_plans.weights
+                        else "every car walked within capacity")  # no cut weights: the walk instead
+                late_rows = rounded_within_capacity_at(eng, stacks, prices, cut_plans)
                 late = evaluate(eng, late_rows, np.arange(eng.n_cars))
                 if within_capacity(eng, late):  # by construction it is; never handed over if not
                     walks.post(late_rows.astype(np.int32))
-                    notes.append(f"the bundle's plans rounded within capacity ({late.cost:.2f}) handed to the "
-                                 f"search {time.perf_counter() - t0:.2f} s into the solve, after {strong_seen} "
-                                 "stronger iterations")
+                    notes.append(f"{what} ({late.cost:.2f}) handed to the search {time.perf_counter() - t0:.2f} s "
+                                 f"into the solve, after {strong_seen} stronger iterations")
             if child is not None or (strong_seen < LAUNCH_AFTER and time.perf_counter() < launch_at):
                 return
-            prices = best.prices[:2] if best.prices is not None else (eng.mu, eng.lam)
             walked_plan = evaluate(eng, capacity_walk_at(eng, stacks, prices), np.arange(eng.n_cars))
             if not within_capacity(eng, walked_plan):  # by construction it is; never searched from if not
                 launch(start)
