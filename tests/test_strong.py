@@ -255,6 +255,30 @@ def test_cold_stronger_iterations_start_from_the_selfish_plans_queue_prices(data
     assert np.array_equal(mu, eng.mu) and np.array_equal(lam, eng.lam)
 
 
+def test_waited_passes_count_the_rows_the_slices_compute(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """`Engine.waited_passes`, the DP's cost model for the cap, is the (step, node) rows the slices
+    really write, over a full pass's: counted from slices filled with a sentinel the passes overwrite
+    (on a cold start, slice s skips s steps after each node's first; with cars that have waited W
+    steps, the first W + 1 slices are full passes)."""
+    eng, _ = selfish_engine(congested_sioux_falls())
+    cap = 10
+
+    def computed_passes() -> float:
+        stacks = [np.full((cap + 1, *blk.V.shape), -7.0, dtype=eng.dtype) for blk in eng.blocks]
+        assert eng.waited_values(cap, into=stacks) is not None
+        written = sum(float((stack[:, : eng.H] != -7.0).any(axis=(3, 4)).sum()) for stack in stacks)
+        full = sum(float((stack[0, : eng.H] != -7.0).any(axis=(2, 3)).sum()) for stack in stacks)
+        return written / full * eng.waited_passes(0)
+
+    assert len(eng.blocks) == 1 and eng.w0.max() == 0
+    assert eng.waited_passes(0) == 1.0
+    assert eng.waited_passes(cap) == pytest.approx(computed_passes())
+    assert eng.waited_passes(cap) < cap  # the slices above the first skip rows
+    eng.w0[0] = 3
+    assert eng.waited_passes(3) == 4.0
+    assert eng.waited_passes(cap) == pytest.approx(computed_passes())
+
+
 def test_cap_follows_the_longest_wait_the_window_and_the_memory(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     eng, rows = selfish_engine(congested_sioux_falls())
     plan = evaluate(eng, rows, np.arange(eng.n_cars))

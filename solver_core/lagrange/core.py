@@ -514,6 +514,25 @@ class Engine:
             values -= (1.0 + 2.0 * VALUE_RTOL) * self.tail_deficits(cap, tail)[0]
         return values, kept
 
+    def waited_passes(self, cap: int) -> float:
+        """The waited-steps DP at `cap` in backward passes over every block (`waited_values`): slice s
+        skips the first max(0, s - W) steps after each node's first step, so the slices above a block's
+        W cost less than a full pass (Irish 1000 cars, cold: 18.4 passes at 24 waited steps, not 25;
+        measured 0.199 s against 0.124 s at 12, where 25 / 13 passes would say 0.239 s). Blocks are
+        weighed by their tensors' size."""
+        live = np.maximum(0, self.H - self.first_step)
+        full = float(live.sum())
+        if full <= 0 or not self.blocks:
+            return float(cap + 1)
+        total = float(self.tensor_bytes)
+        passes = 0.0
+        for b, blk in enumerate(self.blocks):
+            waited_before = int(self.w0[self._cars_of_block[b]].max(initial=0))
+            skips = np.maximum(0, np.arange(cap + 1) - waited_before)
+            rows = np.maximum(0, self.H - np.minimum(self.first_step[None, :] + skips[:, None], self.H))
+            passes += blk.V.nbytes / total * float(rows.sum()) / full
+        return passes
+
     def tail_deficits(self, cap: int, tail: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """Per car, the most that pricing each of its waiting steps in slice cap at `tail` (its group's)
         can charge above the true increments, K = max over m of m(p - w(2 s0 + m)), and the m that

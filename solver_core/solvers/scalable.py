@@ -478,11 +478,12 @@ def _scratch_fresh(eng: Engine) -> int:
 
 
 def _waited_cost(eng: Engine, dual: _Dual, fresh_tensors: int, cap: int = WAITED_BOUND_CAP) -> float:
-    """Expected seconds of the waited-steps DP: cap + 1 backward passes and the allocation of
-    `fresh_tensors` value tensors (at the rate measured when the engine's own were made: the first
-    touch of fresh memory can cost more than a pass over it), with a margin."""
+    """Expected seconds of the waited-steps DP: its backward passes (`Engine.waited_passes`: the slices
+    above the waits cars start with skip their first steps) and the allocation of `fresh_tensors` value
+    tensors (at the rate measured when the engine's own were made: the first touch of fresh memory can
+    cost more than a pass over it), with a margin (a waited pass also reads the next slice)."""
     fresh = eng.fresh_s_per_byte * eng.tensor_bytes
-    return 1.2 * ((cap + 1) * dual.per_backward + fresh_tensors * fresh)
+    return 1.2 * (eng.waited_passes(cap) * dual.per_backward + fresh_tensors * fresh)
 
 
 def _strong_cap(eng: Engine, dual: _Dual, window: float, plan: SimResult | None) -> int:
