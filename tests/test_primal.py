@@ -12,10 +12,11 @@ from solver_core.check import check_schedule
 from solver_core.deadline import can_fork
 from solver_core.lagrange import bundle as bundle_module
 from solver_core.lagrange.bundle import ProximalBundle
-from solver_core.lagrange.core import K_CHARGE, K_DRIVE, Engine
-from solver_core.lagrange.improve import evaluate
+from solver_core.lagrange.core import K_ARRIVE, K_CHARGE, K_DRIVE, K_END, K_WAIT, Engine
+from solver_core.lagrange.improve import evaluate, plan_rows
 from solver_core.lagrange.primal import (
     CutPlans,
+    heaviest_moves,
     heaviest_plans,
     over_capacity_cars,
     rounded_within_capacity,
@@ -25,6 +26,7 @@ from solver_core.lagrange.relink import within_capacity
 from solver_core.lagrange.strong import slice_stacks, strong_prices
 from solver_core.lagrange.waited import capacity_walk_at
 from solver_core.solvers import scalable
+from solver_core.solvers.selfish import play_fcfs
 from tests.relaxation_cases import congested_sioux_falls, selfish_engine
 from tests.test_bundle import _pwl
 from tests.test_relink import _schedule_problems
@@ -157,6 +159,55 @@ def test_without_cut_weights_the_rounding_is_the_capacity_walk() -> None:
     assert _schedule_problems(p, eng, walked) == []
 
 
+def test_the_heaviest_plans_played_out_with_queues_keep_their_moves_within_capacity() -> None:
+    """The heaviest plans' moves (`heaviest_moves`), played out with first-come-first-served queues:
+    within capacity and through the plan checker; every car makes its heaviest plan's drives and
+    charges in that order (up to the horizon), and waits only more (the queues); the cars no queue
+    held up follow their heaviest plan step for step. `bundle_primal_plan` hands over the cheaper of
+    this and the rounding."""
+    p = congested_sioux_falls()
+    eng, rows0 = selfish_engine(p)
+    selfish = evaluate(eng, rows0, np.arange(eng.n_cars))
+    scalable.init_prices_from(eng, selfish)
+    plans = _iterated(eng, selfish.cost, 8)
+    rows, _ = heaviest_plans(eng.n_cars, plans)
+    assert (evaluate(eng, rows, np.arange(eng.n_cars), cost=False).U - eng.S_all[:, None]).max() > 0
+    moves = heaviest_moves(eng.n_cars, plans)
+    assert moves is not None and heaviest_moves(eng.n_cars, CutPlans()) is None
+    played = plan_rows(play_fcfs(eng, moves))
+    cars = np.arange(eng.n_cars)
+    queued = evaluate(eng, played, cars)
+    assert within_capacity(eng, queued)
+    assert _schedule_problems(p, eng, played) == []
+    heavy = evaluate(eng, rows, cars)
+    held_up = 0
+    for c in cars.tolist():
+        mine = rows[rows[:, 0] == c]
+        mine = mine[np.argsort(mine[:, 1], kind="stable")]
+        assert moves[c] == [(k, a) for k, a in mine[:, 2:4].tolist() if k not in (K_ARRIVE, K_END)]
+        out = played[played[:, 0] == c]
+        out = out[np.argsort(out[:, 1], kind="stable")]
+        ends = (K_ARRIVE, K_END, K_WAIT)
+        made = [tuple(r) for r in out[:, 2:4].tolist() if r[0] not in ends]
+        planned = [tuple(r) for r in mine[:, 2:4].tolist() if r[0] not in ends]
+        assert made == planned[: len(made)]  # a car held up long may meet the horizon before its last moves
+        assert queued.W[c] >= heavy.W[c]
+        if queued.W[c] == heavy.W[c]:
+            assert np.array_equal(out[:, 1:], mine[:, 1:])
+        else:
+            held_up += 1
+    assert held_up > 0  # the queues did hold some cars up (capacity was exceeded)
+    with slice_stacks(eng, 6) as stacks:
+        prices = (eng.mu.copy(), eng.lam.copy())
+        chosen, plan, what = scalable.bundle_primal_plan(eng, stacks, prices, plans)
+        rounded = evaluate(eng, rounded_within_capacity_at(eng, stacks, prices, plans), cars)
+    assert plan.cost == pytest.approx(min(queued.cost, rounded.cost))
+    if queued.cost <= rounded.cost:
+        assert np.array_equal(chosen, played)
+    assert what.startswith("the bundle's plans played out with queues" if queued.cost <= rounded.cost
+                           else "the bundle's plans rounded within capacity")
+
+
 @pytest.mark.skipif(not can_fork(), reason="the late start is handed to the search in a forked child")
 def test_cold_and_warm_solves_hand_the_search_the_rounded_plan_late(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """With LATE_SHARES a cold solve and the next tick's warm one round the bundle's primal within
@@ -178,5 +229,6 @@ def test_cold_and_warm_solves_hand_the_search_the_rounded_plan_late(monkeypatch)
     warm = scalable.solve_scalable(p1, time_limit=4, warm_start=state.shifted(1), target_gap=1e-4)
     for problem, solved in ((p, sched), (p1, warm)):
         assert check_schedule(problem, solved) == []
-        assert any(n.startswith("the bundle's plans rounded within capacity") for n in solved.notes), solved.notes
+        assert any(n.startswith(("the bundle's plans played out with queues", "the bundle's plans rounded within"))
+                   for n in solved.notes), solved.notes
         assert any(n.startswith("relinking with a second plan") for n in solved.notes), solved.notes

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from solver_core.lagrange.core import K_CHARGE, Engine
+from solver_core.lagrange.core import K_ARRIVE, K_CHARGE, K_END, Engine
 from solver_core.lagrange.improve import evaluate
 from solver_core.lagrange.poolmip import row_fingerprints
 from solver_core.lagrange.waited import capacity_walk, walk_at, walk_waited
@@ -76,6 +76,25 @@ def heaviest_plans(n_cars: int, plans: CutPlans) -> tuple[np.ndarray, np.ndarray
         parts.append(rows[np.isin(rows[:, 0], mine)])
     rows = np.concatenate(parts).astype(np.int64)
     return rows[np.argsort(rows[:, 0], kind="stable")], share
+
+
+def heaviest_moves(n_cars: int, plans: CutPlans) -> list[list[tuple[int, int]]] | None:
+    """Each car's moves [(kind, argument)] along its heaviest plan (`heaviest_plans`), in step order,
+    waits included, to be played out with first-come-first-served queues (`selfish.play_fcfs`): a car
+    that finds its station full queues there, then goes on with its plan; a car none of the weighted
+    plans covers takes its plan of the newest cut held. None where no cut weights are held."""
+    if not plans.weights:
+        return None
+    rows, _ = heaviest_plans(n_cars, plans)
+    newest = plans.rows[max(plans.rows)]
+    missing = np.setdiff1d(np.arange(n_cars), np.unique(rows[:, 0]))
+    rows = np.concatenate([rows, newest[np.isin(newest[:, 0], missing)].astype(np.int64)])
+    rows = rows[np.lexsort((rows[:, 1], rows[:, 0]))]
+    moves: list[list[tuple[int, int]]] = [[] for _ in range(n_cars)]
+    for c, _k, kind, arg in rows[:, :4].tolist():
+        if kind not in (K_ARRIVE, K_END):
+            moves[c].append((kind, arg))
+    return moves
 
 
 def over_capacity_cars(eng: Engine, rows: np.ndarray, share: np.ndarray) -> np.ndarray:

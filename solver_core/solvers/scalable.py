@@ -46,7 +46,7 @@ from solver_core.lagrange.core import K_CHARGE, K_DRIVE, K_WAIT, Engine, SimResu
 from solver_core.lagrange.improve import StepClock, evaluate, improve, plan_rows
 from solver_core.lagrange.kernels import warm_up
 from solver_core.lagrange.poolmip import MipSearch, PlanPool
-from solver_core.lagrange.primal import CutPlans, rounded_within_capacity_at
+from solver_core.lagrange.primal import CutPlans, heaviest_moves, rounded_within_capacity_at
 from solver_core.lagrange.relink import Relinked, choose_between, within_capacity
 from solver_core.lagrange.strong import spare_fits, strong_prices, touch_slices
 from solver_core.lagrange.waited import capacity_walk, capacity_walk_at, ruin_recreate
@@ -54,7 +54,7 @@ from solver_core.plan import assemble_schedule
 from solver_core.problem import Problem
 from solver_core.schedule import Schedule, Status, TerminationCondition
 from solver_core.solvers.common import split_cars
-from solver_core.solvers.selfish import start_plans
+from solver_core.solvers.selfish import play_fcfs, start_plans
 
 #: After the stronger iterations, the bound at their best prices with up to FINAL_EXTRA_CAP more waited
 #: steps (one waited-steps DP, about one iteration's time): a wait past their cap is priced below its
@@ -894,6 +894,30 @@ def _finish_reserve(probe_seconds: float, time_limit: float) -> float:
     return min(FINISH_S_FIXED + FINISH_PROBE_RATIO * probe_seconds, FINISH_PROBE_SHARE * time_limit)
 
 
+def bundle_primal_plan(eng: Engine, stacks: list[np.ndarray], prices: tuple[np.ndarray, np.ndarray],
+                       cut_plans: CutPlans) -> tuple[np.ndarray, SimResult, str]:
+    """(decision rows, their cost and counts, what they are) of the cheaper of two plans within
+    capacity from the bundle's primal (`lagrange.primal`): each car's heaviest plan played out with
+    first-come-first-served queues (`heaviest_moves`, `selfish.play_fcfs`), and the heaviest plans
+    with the cars over capacity walked again along the slices at `prices` (`rounded_within_capacity_at`;
+    where no cut weights are held, every car walked). Played out, at 1000 Irish cars after 25-27
+    stronger iterations (seeds 1-3): 39804 / 38419 / 39066, against 40327 / 39121 / 39482 rounded, and
+    searched for 1.5 s 39406 / 38112 / 38555 against 39813 / 38397 / 38744 (docs/scalable.md)."""
+    cars = np.arange(eng.n_cars)
+    rounded_rows = rounded_within_capacity_at(eng, stacks, prices, cut_plans)
+    rounded = evaluate(eng, rounded_rows, cars)
+    moves = heaviest_moves(eng.n_cars, cut_plans)
+    if moves is None:  # no cut weights: the walk stood in for the rounding
+        return rounded_rows, rounded, f"every car walked within capacity ({rounded.cost:.2f})"
+    queued_rows = plan_rows(play_fcfs(eng, moves))
+    queued = evaluate(eng, queued_rows, cars)
+    if queued.cost <= rounded.cost and within_capacity(eng, queued):
+        return queued_rows, queued, f"the bundle's plans played out with queues ({queued.cost:.2f}; rounded " \
+            f"within capacity {rounded.cost:.2f})"
+    return rounded_rows, rounded, f"the bundle's plans rounded within capacity ({rounded.cost:.2f}; played out " \
+        f"with queues {queued.cost:.2f})"
+
+
 def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmStart | None, target_gap: float,
                           max_iterations: int, search_share: float, parallel: bool | None
                           ) -> tuple[Schedule, WarmStart]:
@@ -992,13 +1016,10 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             if late_due and cut_plans is not None and child is not None and time.perf_counter() >= late_due[0]:
                 while late_due and time.perf_counter() >= late_due[0]:
                     late_due.pop(0)
-                what = ("the bundle's plans rounded within capacity" if cut_plans.weights
-                        else "every car walked within capacity")  # no cut weights: the walk instead
-                late_rows = rounded_within_capacity_at(eng, stacks, prices, cut_plans)
-                late = evaluate(eng, late_rows, np.arange(eng.n_cars))
+                late_rows, late, what = bundle_primal_plan(eng, stacks, prices, cut_plans)
                 if within_capacity(eng, late):  # by construction it is; never handed over if not
                     walks.post(late_rows.astype(np.int32))
-                    notes.append(f"{what} ({late.cost:.2f}) handed to the search {time.perf_counter() - t0:.2f} s "
+                    notes.append(f"{what} handed to the search {time.perf_counter() - t0:.2f} s "
                                  f"into the solve, after {strong_seen} stronger iterations")
             if child is not None or (strong_seen < LAUNCH_AFTER and time.perf_counter() < launch_at):
                 return
