@@ -3,6 +3,7 @@ car's heaviest plan, and its rounding within capacity; the solver's late start f
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -208,13 +209,43 @@ def test_the_heaviest_plans_played_out_with_queues_keep_their_moves_within_capac
                            else "the bundle's plans rounded within capacity")
 
 
+def test_played_out_plans_are_offered_as_the_plan_now_and_then(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """`_PlayedOut.offer`: the heaviest plans played out with queues become the best plan where
+    cheaper (cost and counts as `evaluate` gives them, within capacity), never where dearer; the
+    next offer waits PLAYED_OUT_SPACING times the last one's time; the note counts them."""
+    p = congested_sioux_falls()
+    eng, rows0 = selfish_engine(p)
+    selfish = evaluate(eng, rows0, np.arange(eng.n_cars))
+    scalable.init_prices_from(eng, selfish)
+    plans = _iterated(eng, selfish.cost, 8)
+    played = evaluate(eng, plan_rows(play_fcfs(eng, heaviest_moves(eng.n_cars, plans))), np.arange(eng.n_cars))
+    best = scalable._Best()
+    scalable._offer(best, selfish)
+    offers = scalable._PlayedOut()
+    assert offers.note() is None
+    offers.offer(eng, best, plans)
+    assert offers.played == 1 and offers.cheapest == pytest.approx(played.cost)
+    assert best.upper == pytest.approx(min(selfish.cost, played.cost))
+    assert offers.taken == (played.cost < selfish.cost)
+    if played.cost < selfish.cost:
+        assert best.sim is not None and within_capacity(eng, best.sim) and best.shared[2] == best.upper
+    assert offers.due > time.perf_counter()  # spaced: the next one waits
+    offers.offer(eng, best, plans)
+    assert offers.played == 1
+    cheaper = scalable._Best()
+    scalable._offer(cheaper, dataclasses.replace(selfish, cost=played.cost - 1.0))
+    offers.due = 0.0
+    offers.offer(eng, cheaper, plans)
+    assert offers.played == 2 and cheaper.upper == played.cost - 1.0  # a dearer plan is not taken
+    note = offers.note()
+    assert note is not None and "2 times" in note
+
+
 @pytest.mark.skipif(not can_fork(), reason="the late start is handed to the search in a forked child")
 def test_cold_and_warm_solves_hand_the_search_the_rounded_plan_late(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """With LATE_SHARES a cold solve and the next tick's warm one round the bundle's primal within
     capacity at that share of their time, the search relinks with it, and the schedules say so and
     are valid."""
-    import dataclasses
-
     from solver_core.rhc import advance
     from solver_core.scenarios import irish
 

@@ -182,9 +182,10 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
     best responses (decision rows of every car), e.g. to collect them as columns; `on_bound` each
     better bound and its prices as they are found, and it stops the iterations by returning True;
     `on_slices` each iteration's value tensors (`stacks[b][s]`, at the prices of the engine then),
-    e.g. for a plan within capacity along them (`waited.capacity_walk`). `cut_plans`, with the bundle
-    method, is kept holding the best responses of the cuts the bundle holds and the last step's cut
-    weights (`lagrange.primal`: the plans they favour, rounded within capacity).
+    e.g. for a plan within capacity along them (`waited.capacity_walk`), and it stops the iterations
+    by returning True. `cut_plans`, with the bundle method, is kept holding the best responses of the
+    cuts the bundle holds and the last step's cut weights (`lagrange.primal`: the plans they favour,
+    rounded within capacity).
     """
     if method not in ("bundle", "polyak"):
         raise ValueError(f"method must be 'bundle' or 'polyak', not {method!r}")
@@ -234,8 +235,8 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
             on_plans(rows)
         if cut_plans is not None and method == "bundle":
             cut_plans.record(0 if bundle is None else bundle.added, rows)  # the number of the cut it adds
-        if on_slices is not None:
-            on_slices(stacks)
+        if on_slices is not None and on_slices(stacks) is True:
+            break  # e.g. a plan made along them reached the target gap
         g_mu = v - v_star if eng.w_cong > 0 else np.zeros_like(eng.mu)
         g_lam = (u - u_star).astype(float)
         n_mu, n_lam = float((g_mu**2).sum()), float((g_lam**2).sum())

@@ -245,6 +245,9 @@ RELINK_MARGIN = 0.1
 #: deciding at every step, as int32); real plans are a fraction of that, and what does not fit is
 #: dropped (with a note).
 FEED_PLANS = 48
+#: The bundle's plans played out with queues (`_PlayedOut`) at most once per this many times their own
+#: time (about a tenth of the price iterations' time); 0: never.
+PLAYED_OUT_SPACING = 9.0
 
 
 @dataclass
@@ -894,6 +897,42 @@ def _finish_reserve(probe_seconds: float, time_limit: float) -> float:
     return min(FINISH_S_FIXED + FINISH_PROBE_RATIO * probe_seconds, FINISH_PROBE_SHARE * time_limit)
 
 
+@dataclass
+class _PlayedOut:
+    """The bundle's heaviest plans played out with first-come-first-served queues (`heaviest_moves`,
+    `selfish.play_fcfs`), offered as the plan after a stronger iteration, at most once per
+    PLAYED_OUT_SPACING times its own time (0.02-0.1 s at 1000-2000 cars): once the prices converge
+    that plan is near the relaxation's primal (at 2000 Sioux Falls cars within the 2 % target where the
+    search's was not)."""
+
+    due: float = 0.0  # perf_counter seconds before which none is played
+    played: int = 0
+    taken: int = 0  # how many were the cheapest plan so far
+    cheapest: float = np.inf
+
+    def offer(self, eng: Engine, best: _Best, cut_plans: CutPlans) -> None:
+        started = time.perf_counter()
+        if started < self.due:
+            return
+        moves = heaviest_moves(eng.n_cars, cut_plans)
+        if moves is None:
+            return
+        plan = evaluate(eng, plan_rows(play_fcfs(eng, moves)), np.arange(eng.n_cars))
+        self.played += 1
+        if within_capacity(eng, plan):  # by construction it is; never offered if not
+            self.cheapest = min(self.cheapest, plan.cost)
+            self.taken += plan.cost < best.upper
+            _offer(best, plan)
+        self.due = time.perf_counter() + PLAYED_OUT_SPACING * (time.perf_counter() - started)
+
+    def note(self) -> str | None:
+        """One line for the schedule's notes, if any was played."""
+        if not self.played:
+            return None
+        return (f"the bundle's plans played out with queues {self.played} times, the cheapest {self.cheapest:.2f}, "
+                f"{self.taken} times the best plan so far")
+
+
 def bundle_primal_plan(eng: Engine, stacks: list[np.ndarray], prices: tuple[np.ndarray, np.ndarray],
                        cut_plans: CutPlans) -> tuple[np.ndarray, SimResult, str]:
     """(decision rows, their cost and counts, what they are) of the cheaper of two plans within
@@ -980,7 +1019,9 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         walks = Feed((1 + len(LATE_SHARES)) * (_rows_bytes(eng) // 2 + 4096))
         relinks = warm_start is not None
         late_due = sorted(time.perf_counter() + share * remaining for share in LATE_SHARES)
-        cut_plans = CutPlans() if late_due else None  # the bundle's primal (`lagrange.primal`), for them
+        # the bundle's primal (`lagrange.primal`), for them and for the plans played out with queues
+        cut_plans = CutPlans() if late_due or PLAYED_OUT_SPACING > 0 else None
+        played_out = _PlayedOut()
         child: Forked | None = None
 
         def launch(start: SimResult) -> None:
@@ -1001,14 +1042,17 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         launch_at = time.perf_counter() + LAUNCH_SHARE * remaining
         strong_seen = 0
 
-        def slices_done(stacks: list[np.ndarray]) -> None:
+        def slices_done(stacks: list[np.ndarray]) -> bool:
             """After each stronger iteration, the cars walked within capacity along its slices: on a
             warm start the first slices' walk handed to the child (relinking), on a cold start the
             child launched from a walk at the best prices once it is due; on either, later
             (LATE_SHARES), the bundle's plans rounded within capacity at the best prices handed to it
-            (relinking)."""
+            (relinking); now and then the bundle's plans played out with queues offered as a plan
+            (`_PlayedOut`). Returns whether the gap is at the target (the iterations stop)."""
             nonlocal walked, strong_seen
             strong_seen += 1
+            if cut_plans is not None and PLAYED_OUT_SPACING > 0:
+                played_out.offer(eng, best, cut_plans)
             if not walked:
                 walked = True
                 walks.post(capacity_walk(eng, stacks).astype(np.int32))
@@ -1018,19 +1062,21 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
                     late_due.pop(0)
                 late_rows, late, what = bundle_primal_plan(eng, stacks, prices, cut_plans)
                 if within_capacity(eng, late):  # by construction it is; never handed over if not
+                    _offer(best, late)
                     walks.post(late_rows.astype(np.int32))
                     notes.append(f"{what} handed to the search {time.perf_counter() - t0:.2f} s "
                                  f"into the solve, after {strong_seen} stronger iterations")
             if child is not None or (strong_seen < LAUNCH_AFTER and time.perf_counter() < launch_at):
-                return
+                return _gap(best) <= target_gap
             walked_plan = evaluate(eng, capacity_walk_at(eng, stacks, prices), np.arange(eng.n_cars))
             if not within_capacity(eng, walked_plan):  # by construction it is; never searched from if not
                 launch(start)
-                return
+                return _gap(best) <= target_gap
             _offer(best, walked_plan)
             launch(walked_plan)
             notes.append(f"the local search launched {time.perf_counter() - t0:.2f} s into the solve, after "
                          f"{strong_seen} stronger iterations, from their capacity walk ({walked_plan.cost:.2f})")
+            return _gap(best) <= target_gap
 
         def mode_chosen(mode: str, each: float) -> None:
             """The child starts at once without stronger iterations (no slices to walk along) or where
@@ -1061,6 +1107,8 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             raise
         if dropped:
             notes.append(f"{dropped} stronger iterations' plans did not fit the search's feed (FEED_PLANS)")
+        if (played_note := played_out.note()) is not None:
+            notes.append(played_note)
         assert child is not None
         try:
             outcome = child.result(deadline - time.perf_counter() + CHILD_GRACE * remaining)
