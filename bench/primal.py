@@ -1,11 +1,14 @@
-"""The bundle's primal rounded within capacity, against the walk of every car, as a start for the search.
+"""The bundle's primal played out with queues and rounded within capacity, against the walk of every
+car, as starts for the search.
 
 Runs the stronger price iterations alone (bundle method, from the selfish plan's start prices, at
 `--cap` waited steps) for `--seconds`, keeping the plans of the cuts the bundle holds
 (`solver_core.lagrange.primal.CutPlans`); then, at the best prices, prints the heaviest plans' cost
-and plug-steps over capacity, the rounding within capacity (`rounded_within_capacity`), the walk of
-every car within capacity (`waited.capacity_walk`), and the plan the local search reaches from each
-in `--search` seconds alone on one core (docs/scalable.md, "The bundle's primal, rounded ...").
+and plug-steps over capacity, those plans played out with first-come-first-served queues
+(`heaviest_moves`, `selfish.play_fcfs`), their rounding within capacity (`rounded_within_capacity`),
+the walk of every car within capacity (`waited.capacity_walk`), and the plan the local search reaches
+from each in `--search` seconds alone on one core (docs/scalable.md, "The bundle's primal, rounded
+..." and "... played out with queues").
 
     .venv/bin/python bench/primal.py --network sioux_falls --cars 2000 --cap 24 --seconds 13 --search 2
     .venv/bin/python bench/primal.py --network irish --cars 1000 --cap 12 --seconds 4.4 --search 1.5
@@ -29,6 +32,7 @@ from solver_core.lagrange.improve import evaluate, never, plan_rows  # noqa: E40
 from solver_core.lagrange.kernels import warm_up  # noqa: E402
 from solver_core.lagrange.primal import (  # noqa: E402
     CutPlans,
+    heaviest_moves,
     heaviest_plans,
     over_capacity_cars,
     rounded_within_capacity_at,
@@ -38,7 +42,7 @@ from solver_core.lagrange.waited import capacity_walk_at  # noqa: E402
 from solver_core.scenarios import SCENARIOS  # noqa: E402
 from solver_core.solvers.common import split_cars  # noqa: E402
 from solver_core.solvers.scalable import init_prices_from, local_search  # noqa: E402
-from solver_core.solvers.selfish import start_plans  # noqa: E402
+from solver_core.solvers.selfish import play_fcfs, start_plans  # noqa: E402
 
 
 def searched(eng: Engine, start: SimResult, seconds: float) -> float:
@@ -80,8 +84,14 @@ def main(argv: list[str] | None = None) -> int:
         rounded = evaluate(eng, rounded_within_capacity_at(eng, stacks, out.prices, plans), cars)
         rounded_s = time.perf_counter() - t
         walk = evaluate(eng, capacity_walk_at(eng, stacks, out.prices), cars)
+    moves = heaviest_moves(eng.n_cars, plans)
+    assert moves is not None
+    t = time.perf_counter()
+    played = evaluate(eng, plan_rows(play_fcfs(eng, moves)), cars)
+    played_s = time.perf_counter() - t
     print(f"{'start':<44}{'cost':>10}{f'searched {args.search:g} s':>16}")
-    for name, plan in ((f"rounded within capacity ({rounded_s:.2f} s)", rounded),
+    for name, plan in ((f"played out with queues ({played_s:.2f} s)", played),
+                       (f"rounded within capacity ({rounded_s:.2f} s)", rounded),
                        ("every car walked within capacity", walk)):
         print(f"{name:<44}{plan.cost:>10.1f}{searched(eng, plan, args.search):>16.1f}")
     return 0
