@@ -180,6 +180,28 @@ def test_iterations_lift_the_bound_above_the_price_iterations(data_dir) -> None:
     assert st.lower > at_center + 5.0
 
 
+def test_on_slices_stops_the_iterations_by_returning_true(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """`on_slices` is shown every iteration's slices; returning True (a plan made along them at the
+    target) ends the iterations after that one, other values do not."""
+    p = congested_sioux_falls()
+    eng, rows = selfish_engine(p)
+    plan = evaluate(eng, rows, np.arange(eng.n_cars))
+    scalable.init_prices_from(eng, plan)
+    center = (eng.mu.copy(), eng.lam.copy())
+    seen: list[int] = []
+
+    def stop_at_third(stacks: list[np.ndarray]) -> object:
+        seen.append(len(stacks))
+        return True if len(seen) == 3 else None
+
+    st = strong_prices(eng, center, time.perf_counter() + 60, lambda: plan.cost, cap=4, max_iterations=10,
+                       on_slices=stop_at_third)
+    assert st.iterations == 3 and len(seen) == 3
+    st = strong_prices(eng, center, time.perf_counter() + 60, lambda: plan.cost, cap=4, max_iterations=5,
+                       on_slices=lambda stacks: 1)
+    assert st.iterations == 5  # only True stops them
+
+
 def test_solver_states_the_stronger_bound_and_chooses_among_their_plans(data_dir) -> None:  # type: ignore[no-untyped-def]
     p = congested_sioux_falls()
     # a target it cannot meet (the bound's float32 margin keeps the gap above 0), so that the MIP runs:
