@@ -907,7 +907,7 @@ class _PlayedOut:
 
     due: float = 0.0  # perf_counter seconds before which none is played
     played: int = 0
-    taken: int = 0  # how many were the cheapest plan so far
+    taken: int = 0  # how many were cheaper than any plan so far, the search child's included
     cheapest: float = np.inf
 
     def offer(self, eng: Engine, best: _Best, cut_plans: CutPlans) -> None:
@@ -921,7 +921,7 @@ class _PlayedOut:
         self.played += 1
         if within_capacity(eng, plan):  # by construction it is; never offered if not
             self.cheapest = min(self.cheapest, plan.cost)
-            self.taken += plan.cost < best.upper
+            self.taken += plan.cost < best.target()  # the search child's plan counted too
             _offer(best, plan)
         self.due = time.perf_counter() + PLAYED_OUT_SPACING * (time.perf_counter() - started)
 
@@ -930,7 +930,7 @@ class _PlayedOut:
         if not self.played:
             return None
         return (f"the bundle's plans played out with queues {self.played} times, the cheapest {self.cheapest:.2f}, "
-                f"{self.taken} times the best plan so far")
+                f"{self.taken} times cheaper than any plan so far")
 
 
 def bundle_primal_plan(eng: Engine, stacks: list[np.ndarray], prices: tuple[np.ndarray, np.ndarray],
