@@ -13,7 +13,7 @@ from solver_core.check import check_schedule
 from solver_core.deadline import can_fork
 from solver_core.lagrange import bundle as bundle_module
 from solver_core.lagrange.bundle import ProximalBundle
-from solver_core.lagrange.core import K_ARRIVE, K_CHARGE, K_DRIVE, K_END, K_WAIT, Engine
+from solver_core.lagrange.core import K_ARRIVE, K_CHARGE, K_DRIVE, K_END, K_WAIT, Engine, SimResult
 from solver_core.lagrange.improve import evaluate, plan_rows
 from solver_core.lagrange.primal import (
     CutPlans,
@@ -26,6 +26,7 @@ from solver_core.lagrange.primal import (
 from solver_core.lagrange.relink import within_capacity
 from solver_core.lagrange.strong import slice_stacks, strong_prices
 from solver_core.lagrange.waited import capacity_walk_at
+from solver_core.problem import Problem
 from solver_core.solvers import scalable
 from solver_core.solvers.selfish import play_fcfs
 from tests.relaxation_cases import congested_sioux_falls, selfish_engine
@@ -102,16 +103,22 @@ def _iterated(eng: Engine, plan_cost: float, iterations: int) -> CutPlans:
     return plans
 
 
+def _congested_after_iterations(iterations: int = 8) -> tuple[Problem, Engine, SimResult, CutPlans]:
+    """The congested Sioux Falls case (22 cars queueing at single-plug stations), its engine and
+    selfish plan, and the cut plans after `iterations` stronger iterations from its start prices."""
+    p = congested_sioux_falls()
+    eng, rows0 = selfish_engine(p)
+    selfish = evaluate(eng, rows0, np.arange(eng.n_cars))
+    scalable.init_prices_from(eng, selfish)
+    return p, eng, selfish, _iterated(eng, selfish.cost, iterations)
+
+
 def test_the_rounding_takes_out_the_lightest_plans_at_full_plugs_and_walks_them_within_capacity() -> None:
     """On 22 Sioux Falls cars queueing at single-plug stations, after 8 stronger iterations: the
     heaviest plans exceed capacity; the cars taken out are enough to end that, each charged at a
     plug-step over capacity, none lighter than a car kept at its plug-step; the rounding keeps every
     other car's heaviest plan, is within capacity and passes the plan checker."""
-    p = congested_sioux_falls()
-    eng, rows0 = selfish_engine(p)
-    selfish = evaluate(eng, rows0, np.arange(eng.n_cars))
-    scalable.init_prices_from(eng, selfish)
-    plans = _iterated(eng, selfish.cost, 8)
+    p, eng, _, plans = _congested_after_iterations()
     rows, share = heaviest_plans(eng.n_cars, plans)
     over = evaluate(eng, rows, np.arange(eng.n_cars), cost=False).U - eng.S_all[:, None]
     assert over.max() > 0  # else this instance tests nothing
@@ -166,11 +173,7 @@ def test_the_heaviest_plans_played_out_with_queues_keep_their_moves_within_capac
     charges in that order (up to the horizon), and waits only more (the queues); the cars no queue
     held up follow their heaviest plan step for step. `bundle_primal_plan` hands over the cheaper of
     this and the rounding."""
-    p = congested_sioux_falls()
-    eng, rows0 = selfish_engine(p)
-    selfish = evaluate(eng, rows0, np.arange(eng.n_cars))
-    scalable.init_prices_from(eng, selfish)
-    plans = _iterated(eng, selfish.cost, 8)
+    p, eng, _, plans = _congested_after_iterations()
     rows, _ = heaviest_plans(eng.n_cars, plans)
     assert (evaluate(eng, rows, np.arange(eng.n_cars), cost=False).U - eng.S_all[:, None]).max() > 0
     moves = heaviest_moves(eng.n_cars, plans)
@@ -209,15 +212,11 @@ def test_the_heaviest_plans_played_out_with_queues_keep_their_moves_within_capac
                            else "the bundle's plans rounded within capacity")
 
 
-def test_played_out_plans_are_offered_as_the_plan_now_and_then(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+def test_played_out_plans_are_offered_as_the_plan_now_and_then() -> None:
     """`_PlayedOut.offer`: the heaviest plans played out with queues become the best plan where
     cheaper (cost and counts as `evaluate` gives them, within capacity), never where dearer; the
     next offer waits PLAYED_OUT_SPACING times the last one's time; the note counts them."""
-    p = congested_sioux_falls()
-    eng, rows0 = selfish_engine(p)
-    selfish = evaluate(eng, rows0, np.arange(eng.n_cars))
-    scalable.init_prices_from(eng, selfish)
-    plans = _iterated(eng, selfish.cost, 8)
+    _, eng, selfish, plans = _congested_after_iterations()
     played = evaluate(eng, plan_rows(play_fcfs(eng, heaviest_moves(eng.n_cars, plans))), np.arange(eng.n_cars))
     best = scalable._Best()
     scalable._offer(best, selfish)
@@ -260,6 +259,9 @@ def test_cold_and_warm_solves_hand_the_search_the_rounded_plan_late(monkeypatch)
     warm = scalable.solve_scalable(p1, time_limit=4, warm_start=state.shifted(1), target_gap=1e-4)
     for problem, solved in ((p, sched), (p1, warm)):
         assert check_schedule(problem, solved) == []
-        assert any(n.startswith(("the bundle's plans played out with queues", "the bundle's plans rounded within"))
-                   for n in solved.notes), solved.notes
+        # the first stronger iteration past the share holds no cut weights yet where it is the first
+        # of all (a loaded machine): the walk of every car stands in
+        handed = ("the bundle's plans played out with queues (", "the bundle's plans rounded within",
+                  "every car walked within capacity")
+        assert any(n.startswith(handed) and "handed to the search" in n for n in solved.notes), solved.notes
         assert any(n.startswith("relinking with a second plan") for n in solved.notes), solved.notes
