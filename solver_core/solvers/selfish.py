@@ -77,8 +77,7 @@ def lone_moves(eng: Engine, *, congestion: float, waiting: float) -> list[list[t
     return [[(kd, a) for _, kd, a in sorted(m)] for m in moves]
 
 
-def play_fcfs(eng: Engine, plans: list[list[tuple[int, int]]], lone: Engine | None = None,
-              priority: np.ndarray | None = None) -> SimResult:
+def play_fcfs(eng: Engine, plans: list[list[tuple[int, int]]], lone: Engine | None = None) -> SimResult:
     """Play each car's moves [(kind, arg)] out with first-come-first-served queues at stations (the
     moves must be valid from the car's start: see `replayable`). A car whose moves run out before
     it arrives (a previous tick's plan) goes on by its lone best response from `lone`'s value
@@ -86,7 +85,6 @@ def play_fcfs(eng: Engine, plans: list[list[tuple[int, int]]], lone: Engine | No
     H = eng.H
     n = eng.n_cars
     plans = [list(m) for m in plans]
-    rank = list(range(n)) if priority is None else np.argsort(np.argsort(priority, kind="stable")).tolist()
     if lone is not None:
         lone_dc = lone.drive_costs(lone.mu)
         lone_lam = lone.charge_prices()
@@ -150,7 +148,7 @@ def play_fcfs(eng: Engine, plans: list[list[tuple[int, int]]], lone: Engine | No
                 if tnext[c] > H:
                     done[c] = True
         for st, cars in requests.items():
-            cars.sort(key=lambda c, st=st: (charging_prev[c] != st, queued_since[c], rank[c]))
+            cars.sort(key=lambda c, st=st: (charging_prev[c] != st, queued_since[c], c))
             cap = int(chargers[st])
             for i, c in enumerate(cars):
                 if i < cap:
