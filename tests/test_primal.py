@@ -240,6 +240,27 @@ def test_played_out_plans_are_offered_as_the_plan_now_and_then() -> None:
     assert note is not None and "2 times" in note
 
 
+@pytest.mark.parametrize("parallel", [pytest.param(True, marks=pytest.mark.skipif(
+    not can_fork(), reason="the search runs in a forked child")), False])
+def test_solves_offer_the_played_out_plans_in_either_mode(monkeypatch, parallel) -> None:  # type: ignore[no-untyped-def]
+    """With the search in a child or in this process, the solve plays the bundle's plans out with
+    queues now and then, says so, and its schedule costs no more than the cheapest of them (each
+    was offered as a plan), through the plan checker."""
+    import re
+
+    from solver_core.scenarios import sioux_falls
+
+    monkeypatch.setattr(scalable, "STRONG_MIN_ITERATIONS", 1)  # they must run on a loaded machine too
+    p = sioux_falls(300, seed=2)
+    sched, _ = scalable.solve_scalable_state(p, time_limit=4, target_gap=0.0, parallel=parallel)
+    assert check_schedule(p, sched) == []
+    note = next(n for n in sched.notes if n.startswith("the bundle's plans played out with queues")
+                and " times, the cheapest " in n)
+    found = re.search(r"the cheapest (-?[0-9.]+)", note)
+    assert found is not None and sched.objective is not None
+    assert sched.objective <= float(found.group(1)) + 1e-6
+
+
 @pytest.mark.skipif(not can_fork(), reason="the late start is handed to the search in a forked child")
 def test_cold_and_warm_solves_hand_the_search_the_rounded_plan_late(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """With LATE_SHARES a cold solve and the next tick's warm one round the bundle's primal within

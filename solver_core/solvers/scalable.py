@@ -1150,9 +1150,21 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
 
         first, _, _, _ = search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
         dual_end = deadline - (1.0 - FIRST_SEARCH_SHARE) * search_share * remaining
+        one_cut_plans = CutPlans() if PLAYED_OUT_SPACING > 0 else None
+        one_played_out = _PlayedOut()
+
+        def played(stacks: list[np.ndarray]) -> bool:
+            """After each stronger iteration, now and then the bundle's plans played out with queues
+            offered as the plan (`_PlayedOut`); whether the gap is at the target (they stop)."""
+            if one_cut_plans is not None:
+                one_played_out.offer(eng, best, one_cut_plans)
+            return _gap(best) <= target_gap
+
         _bound_refinement(eng, best, dual, selfish_priced, dual_end, (1.0 - search_share) * remaining,
                           target_gap, max_iterations, notes, post=lambda rows: generated.append(rows.copy()),
-                          cold=warm_start is None)
+                          on_slices=played, cold=warm_start is None, cut_plans=one_cut_plans)
+        if (played_note := one_played_out.note()) is not None:
+            notes.append(played_note)
         more, mip_accepted, lns_accepted, pooled = search(deadline, last=True)
         counts = (first + more, mip_accepted, lns_accepted, pooled)
         _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)  # time the search left over
