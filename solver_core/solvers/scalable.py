@@ -218,9 +218,10 @@ LAUNCH_AFTER = 16
 LAUNCH_SHARE = 0.5
 LAUNCH_MIN_SEARCH = 4.0
 #: With the search in a child, once each of these shares of the time left after the start plans
-#: has passed (judged after each stronger iteration), this process rounds the bundle's primal within
-#: capacity at its best prices (`lagrange.primal.rounded_within_capacity`) and hands it to the child,
-#: which searches from it and chooses between the two plans (`relink`). The search from the selfish
+#: has passed (judged after each stronger iteration), this process makes a plan within capacity of
+#: the bundle's primal (`bundle_primal_plan`: played out with queues, or rounded at its best prices,
+#: the cheaper) and hands it to the child, which searches from it and chooses between the two plans
+#: (`relink`). Measured with the rounding alone, before the played-out plan: the search from the selfish
 #: plan or an early walk converges to plans the price iterations' later prices beat: 15 s at 2000
 #: cars, seeds 1-2, in turn (docs/scalable.md): Sioux Falls 99567 / 104286 rounded at 0.6 against
 #: 99878 / 105551 with every car walked at those prices instead and 102701 / 108135 without; Irish
@@ -1046,8 +1047,8 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             """After each stronger iteration, the cars walked within capacity along its slices: on a
             warm start the first slices' walk handed to the child (relinking), on a cold start the
             child launched from a walk at the best prices once it is due; on either, later
-            (LATE_SHARES), the bundle's plans rounded within capacity at the best prices handed to it
-            (relinking); now and then the bundle's plans played out with queues offered as a plan
+            (LATE_SHARES), a plan of the bundle's primal within capacity (`bundle_primal_plan`) handed
+            to it (relinking); now and then the bundle's plans played out with queues offered as a plan
             (`_PlayedOut`). Returns whether the gap is at the target (the iterations stop)."""
             nonlocal walked, strong_seen
             strong_seen += 1
