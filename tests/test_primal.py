@@ -204,11 +204,12 @@ def test_the_heaviest_plans_played_out_with_queues_keep_their_moves_within_capac
     with slice_stacks(eng, 6) as stacks:
         prices = (eng.mu.copy(), eng.lam.copy())
         chosen, plan, what = scalable.bundle_primal_plan(eng, stacks, prices, plans)
-        rounded = evaluate(eng, rounded_within_capacity_at(eng, stacks, prices, plans), cars)
+        rounded_rows = rounded_within_capacity_at(eng, stacks, prices, plans)
+    rounded = evaluate(eng, rounded_rows, cars)
+    queued_cheaper = queued.cost <= rounded.cost
     assert plan.cost == pytest.approx(min(queued.cost, rounded.cost))
-    if queued.cost <= rounded.cost:
-        assert np.array_equal(chosen, played)
-    assert what.startswith("the bundle's plans played out with queues" if queued.cost <= rounded.cost
+    assert np.array_equal(chosen, played if queued_cheaper else rounded_rows)
+    assert what.startswith("the bundle's plans played out with queues" if queued_cheaper
                            else "the bundle's plans rounded within capacity")
 
 
@@ -218,26 +219,27 @@ def test_played_out_plans_are_offered_as_the_plan_now_and_then() -> None:
     next offer waits PLAYED_OUT_SPACING times the last one's time; the note counts them."""
     _, eng, selfish, plans = _congested_after_iterations()
     played = evaluate(eng, plan_rows(play_fcfs(eng, heaviest_moves(eng.n_cars, plans))), np.arange(eng.n_cars))
-    best = scalable._Best()
-    scalable._offer(best, selfish)
-    offers = scalable._PlayedOut()
-    assert offers.note() is None
-    offers.offer(eng, best, plans)
+    best = scalable._Best()  # an incumbent dearer than the played-out plan (the selfish plan is not, here)
+    scalable._offer(best, dataclasses.replace(selfish, cost=played.cost + 1.0))
+    offers = scalable._PlayedOut(plans=plans)
+    notes: list[str] = []
+    offers.note(notes)
+    assert notes == []
+    offers.offer(eng, best)
     assert offers.played == 1 and offers.cheapest == pytest.approx(played.cost)
-    assert best.upper == pytest.approx(min(selfish.cost, played.cost))
-    assert offers.taken == (played.cost < selfish.cost)
-    if played.cost < selfish.cost:
-        assert best.sim is not None and within_capacity(eng, best.sim) and best.shared[2] == best.upper
+    assert best.upper == pytest.approx(played.cost) and offers.taken == 1
+    assert best.sim is not None and within_capacity(eng, best.sim) and best.shared[2] == best.upper
     assert offers.due > time.perf_counter()  # spaced: the next one waits
-    offers.offer(eng, best, plans)
+    offers.offer(eng, best)
     assert offers.played == 1
     cheaper = scalable._Best()
     scalable._offer(cheaper, dataclasses.replace(selfish, cost=played.cost - 1.0))
     offers.due = 0.0
-    offers.offer(eng, cheaper, plans)
+    offers.offer(eng, cheaper)
     assert offers.played == 2 and cheaper.upper == played.cost - 1.0  # a dearer plan is not taken
-    note = offers.note()
-    assert note is not None and "2 times" in note
+    assert offers.taken == 1
+    offers.note(notes)
+    assert len(notes) == 1 and "2 times" in notes[0] and "1 times cheaper" in notes[0]
 
 
 @pytest.mark.parametrize("parallel", [pytest.param(True, marks=pytest.mark.skipif(

@@ -520,8 +520,7 @@ class Engine:
         W cost less than a full pass (Irish 1000 cars, cold: 18.4 passes at 24 waited steps, not 25;
         measured 0.199 s against 0.124 s at 12, where 25 / 13 passes would say 0.239 s). Blocks are
         weighed by their tensors' size."""
-        live = np.maximum(0, self.H - self.first_step)
-        full = float(live.sum())
+        full = float(np.maximum(0, self.H - self.first_step).sum())  # the (step, node) rows of one full pass
         if full <= 0 or not self.blocks:
             return float(cap + 1)
         total = float(self.tensor_bytes)

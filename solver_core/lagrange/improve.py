@@ -27,6 +27,17 @@ def plan_rows(sim: SimResult) -> np.ndarray:
     return np.stack([np.concatenate([d[i] for d in sim.decisions]) for i in range(6)], axis=1).astype(np.int64)
 
 
+def moves_by_car(n_cars: int, rows: np.ndarray) -> list[list[tuple[int, int, int]]]:
+    """Each car's moves (step, kind, argument) in decision `rows`, in step order: its drives, charges
+    and waits (arrivals and ends left out), as `selfish.play_fcfs` plays moves and a warm start keeps
+    them."""
+    rows = rows[np.isin(rows[:, 2], (K_DRIVE, K_CHARGE, K_WAIT))]
+    rows = rows[np.lexsort((rows[:, 1], rows[:, 0]))]
+    cuts = np.searchsorted(rows[:, 0], np.arange(n_cars + 1))
+    steps = rows[:, 1:4].tolist()
+    return [[(k, kind, arg) for k, kind, arg in steps[cuts[c]: cuts[c + 1]]] for c in range(n_cars)]
+
+
 def evaluate(eng: Engine, rows: np.ndarray, cars: np.ndarray, *, reference: bool = False,
              cost: bool = True) -> SimResult:
     """Separable cost, edge and station counts, and waiting of `cars` under the decision `rows` (theirs

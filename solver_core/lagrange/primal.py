@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from solver_core.lagrange.core import K_ARRIVE, K_CHARGE, K_END, Engine
-from solver_core.lagrange.improve import evaluate
+from solver_core.lagrange.core import K_CHARGE, Engine
+from solver_core.lagrange.improve import evaluate, moves_by_car
 from solver_core.lagrange.poolmip import row_fingerprints
 from solver_core.lagrange.waited import capacity_walk, walk_at, walk_waited
 
@@ -89,12 +89,7 @@ def heaviest_moves(n_cars: int, plans: CutPlans) -> list[list[tuple[int, int]]] 
     newest = plans.rows[max(plans.rows)]
     missing = np.setdiff1d(np.arange(n_cars), np.unique(rows[:, 0]))
     rows = np.concatenate([rows, newest[np.isin(newest[:, 0], missing)].astype(np.int64)])
-    rows = rows[np.lexsort((rows[:, 1], rows[:, 0]))]
-    moves: list[list[tuple[int, int]]] = [[] for _ in range(n_cars)]
-    for c, _k, kind, arg in rows[:, :4].tolist():
-        if kind not in (K_ARRIVE, K_END):
-            moves[c].append((kind, arg))
-    return moves
+    return [[(kind, arg) for _, kind, arg in car] for car in moves_by_car(n_cars, rows)]
 
 
 def over_capacity_cars(eng: Engine, rows: np.ndarray, share: np.ndarray) -> np.ndarray:

@@ -42,8 +42,8 @@ from solver_core.deadline import DeadlineExceeded, Feed, Forked, LatestValue, ca
 from solver_core.discretise import Discretisation
 from solver_core.lagrange.assemble import car_paths
 from solver_core.lagrange.colgen import columns_of, master_of, waited_lower
-from solver_core.lagrange.core import K_CHARGE, K_DRIVE, K_WAIT, Engine, SimResult
-from solver_core.lagrange.improve import StepClock, evaluate, improve, plan_rows
+from solver_core.lagrange.core import K_WAIT, Engine, SimResult
+from solver_core.lagrange.improve import StepClock, evaluate, improve, moves_by_car, plan_rows
 from solver_core.lagrange.kernels import warm_up
 from solver_core.lagrange.poolmip import MipSearch, PlanPool
 from solver_core.lagrange.primal import CutPlans, heaviest_moves, rounded_within_capacity_at
@@ -313,12 +313,8 @@ def _export_warm(eng: Engine, sim: SimResult) -> WarmStart:
     for b, blk in enumerate(eng.blocks):
         for g, (dest, arr_level) in enumerate(blk.keys):
             pi[(blk.vehicle, net.nodes[dest].id, arr_level)] = float(eng.pi[b][g])
-    rows = plan_rows(sim)
-    rows = rows[np.isin(rows[:, 2], (K_DRIVE, K_CHARGE, K_WAIT))]
-    rows = rows[np.lexsort((rows[:, 1], rows[:, 0]))]
-    cuts = np.searchsorted(rows[:, 0], np.arange(eng.n_cars + 1))
-    moves = {s.car.id: [(int(k), int(kd), int(a)) for k, kd, a in rows[cuts[c]: cuts[c + 1], 1:4]]
-             for c, s in enumerate(eng.setups)}
+    by_car = moves_by_car(eng.n_cars, plan_rows(sim))
+    moves = {s.car.id: by_car[c] for c, s in enumerate(eng.setups)}
     return WarmStart(mu, lam, pi, 0, moves)
 
 
@@ -904,18 +900,21 @@ class _PlayedOut:
     `selfish.play_fcfs`), offered as the plan after a stronger iteration, at most once per
     PLAYED_OUT_SPACING times its own time (0.02-0.1 s at 1000-2000 cars): once the prices converge
     that plan is near the relaxation's primal (at 2000 Sioux Falls cars within the 2 % target where the
-    search's was not)."""
+    search's was not). `plans` are the bundle's cut plans the stronger iterations keep
+    (`strong_prices(cut_plans=)`)."""
 
+    plans: CutPlans = field(default_factory=CutPlans)
     due: float = 0.0  # perf_counter seconds before which none is played
     played: int = 0
     taken: int = 0  # how many were cheaper than any plan so far, the search child's included
     cheapest: float = np.inf
 
-    def offer(self, eng: Engine, best: _Best, cut_plans: CutPlans) -> None:
+    def offer(self, eng: Engine, best: _Best) -> None:
+        """The played-out plan offered as the plan (`_offer`), where it is due."""
         started = time.perf_counter()
-        if started < self.due:
+        if PLAYED_OUT_SPACING <= 0 or started < self.due:
             return
-        moves = heaviest_moves(eng.n_cars, cut_plans)
+        moves = heaviest_moves(eng.n_cars, self.plans)
         if moves is None:
             return
         plan = evaluate(eng, plan_rows(play_fcfs(eng, moves)), np.arange(eng.n_cars))
@@ -926,12 +925,11 @@ class _PlayedOut:
             _offer(best, plan)
         self.due = time.perf_counter() + PLAYED_OUT_SPACING * (time.perf_counter() - started)
 
-    def note(self) -> str | None:
-        """One line for the schedule's notes, if any was played."""
-        if not self.played:
-            return None
-        return (f"the bundle's plans played out with queues {self.played} times, the cheapest {self.cheapest:.2f}, "
-                f"{self.taken} times cheaper than any plan so far")
+    def note(self, notes: list[str]) -> None:
+        """One line added to the schedule's `notes`, if any was played."""
+        if self.played:
+            notes.append(f"the bundle's plans played out with queues {self.played} times, the cheapest "
+                         f"{self.cheapest:.2f}, {self.taken} times cheaper than any plan so far")
 
 
 def bundle_primal_plan(eng: Engine, stacks: list[np.ndarray], prices: tuple[np.ndarray, np.ndarray],
@@ -1021,8 +1019,8 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         relinks = warm_start is not None
         late_due = sorted(time.perf_counter() + share * remaining for share in LATE_SHARES)
         # the bundle's primal (`lagrange.primal`), for them and for the plans played out with queues
-        cut_plans = CutPlans() if late_due or PLAYED_OUT_SPACING > 0 else None
         played_out = _PlayedOut()
+        cut_plans = played_out.plans
         child: Forked | None = None
 
         def launch(start: SimResult) -> None:
@@ -1052,21 +1050,22 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             (`_PlayedOut`). Returns whether the gap is at the target (the iterations stop)."""
             nonlocal walked, strong_seen
             strong_seen += 1
-            if cut_plans is not None and PLAYED_OUT_SPACING > 0:
-                played_out.offer(eng, best, cut_plans)
             if not walked:
                 walked = True
                 walks.post(capacity_walk(eng, stacks).astype(np.int32))
             prices = best.prices[:2] if best.prices is not None else (eng.mu, eng.lam)
-            if late_due and cut_plans is not None and child is not None and time.perf_counter() >= late_due[0]:
+            if late_due and child is not None and time.perf_counter() >= late_due[0]:
                 while late_due and time.perf_counter() >= late_due[0]:
                     late_due.pop(0)
+                # it plays the plans out too, and offers the cheaper: no offer of its own this time
                 late_rows, late, what = bundle_primal_plan(eng, stacks, prices, cut_plans)
                 if within_capacity(eng, late):  # by construction it is; never handed over if not
                     _offer(best, late)
                     walks.post(late_rows.astype(np.int32))
                     notes.append(f"{what} handed to the search {time.perf_counter() - t0:.2f} s "
                                  f"into the solve, after {strong_seen} stronger iterations")
+            else:
+                played_out.offer(eng, best)
             if child is not None or (strong_seen < LAUNCH_AFTER and time.perf_counter() < launch_at):
                 return _gap(best) <= target_gap
             walked_plan = evaluate(eng, capacity_walk_at(eng, stacks, prices), np.arange(eng.n_cars))
@@ -1108,8 +1107,7 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             raise
         if dropped:
             notes.append(f"{dropped} stronger iterations' plans did not fit the search's feed (FEED_PLANS)")
-        if (played_note := played_out.note()) is not None:
-            notes.append(played_note)
+        played_out.note(notes)
         assert child is not None
         try:
             outcome = child.result(deadline - time.perf_counter() + CHILD_GRACE * remaining)
@@ -1151,21 +1149,18 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
 
         first, _, _, _ = search(time.perf_counter() + FIRST_SEARCH_SHARE * search_share * remaining)
         dual_end = deadline - (1.0 - FIRST_SEARCH_SHARE) * search_share * remaining
-        one_cut_plans = CutPlans() if PLAYED_OUT_SPACING > 0 else None
-        one_played_out = _PlayedOut()
+        played_out = _PlayedOut()
 
         def played(stacks: list[np.ndarray]) -> bool:
             """After each stronger iteration, now and then the bundle's plans played out with queues
             offered as the plan (`_PlayedOut`); whether the gap is at the target (they stop)."""
-            if one_cut_plans is not None:
-                one_played_out.offer(eng, best, one_cut_plans)
+            played_out.offer(eng, best)
             return _gap(best) <= target_gap
 
         _bound_refinement(eng, best, dual, selfish_priced, dual_end, (1.0 - search_share) * remaining,
                           target_gap, max_iterations, notes, post=lambda rows: generated.append(rows.copy()),
-                          on_slices=played, cold=warm_start is None, cut_plans=one_cut_plans)
-        if (played_note := one_played_out.note()) is not None:
-            notes.append(played_note)
+                          on_slices=played, cold=warm_start is None, cut_plans=played_out.plans)
+        played_out.note(notes)
         more, mip_accepted, lns_accepted, pooled = search(deadline, last=True)
         counts = (first + more, mip_accepted, lns_accepted, pooled)
         _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)  # time the search left over
