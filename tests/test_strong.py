@@ -228,12 +228,13 @@ def test_solver_states_the_stronger_bound_and_chooses_among_their_plans(data_dir
     assert strong > weak + 2.0  # on this congested case (measured: 811.2-811.4 against 802.4)
 
 
-def test_queue_prices_are_the_waiting_a_plug_step_spares_the_queue(data_dir) -> None:  # type: ignore[no-untyped-def]
+def test_queue_prices_are_the_waiting_a_plug_step_spares_the_queue(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """`tight_line`'s selfish plan: three cars at the one single-plug station, which is full for steps
-    0-14; cars 1 and 2 (5 and 10 waited steps in all) wait in steps 0-4, car 2 alone in 5-9. A
-    plug-step there is priced at w(2W + 1) for the waiting cars' mean W: 0.1 * (2 * 7.5 + 1) = 1.6,
-    then 0.1 * (2 * 10 + 1) = 2.1, and 0 where no one waits; the start prices add it to the station
-    deviation's +-C."""
+    0-14; cars 1 and 2 (5 and 10 waited steps in all) wait in steps 0-4, car 2 alone in 5-9, so the
+    busy period is steps 0-9. A plug-step more in steps 0-4 lets both start a step sooner, in 5-9 car
+    2 alone: each saves its last waiting step, w(2W - 1) at min(W, QUEUE_WAITS) waited steps. At 2:
+    0.3 + 0.3 = 0.6, then 0.3; at their own waits (QUEUE_WAITS 100): 0.9 + 1.9 = 2.8, then 1.9; 0
+    outside the busy period. The start prices add them to the station deviation's +-C."""
     from tests.relaxation_cases import tight_line
 
     eng, rows = selfish_engine(tight_line())
@@ -241,9 +242,11 @@ def test_queue_prices_are_the_waiting_a_plug_step_spares_the_queue(data_dir) -> 
     assert eng.w_wait == pytest.approx(0.1) and eng.S_all.tolist() == [1]
     assert sorted(plan.W.tolist()) == [0, 5, 10]
     assert plan.U[0, :15].tolist() == [1] * 15 and not plan.U[0, 15:].any()
-    want = np.zeros((1, eng.H))
-    want[0, :5], want[0, 5:10] = 1.6, 2.1
-    assert np.allclose(scalable.queue_prices(eng, plan), want)
+    for waits, first, then in ((2, 0.6, 0.3), (100, 2.8, 1.9)):
+        monkeypatch.setattr(scalable, "QUEUE_WAITS", waits)
+        want = np.zeros((1, eng.H))
+        want[0, :5], want[0, 5:10] = first, then
+        assert np.allclose(scalable.queue_prices(eng, plan), want)
     scalable.init_prices_from(eng, plan)
     target = eng.rho * eng.S_all[:, None]
     deviation = np.where(target < plan.U, eng.C, np.where(target > plan.U, -eng.C, 0.0))

@@ -249,6 +249,13 @@ FEED_PLANS = 48
 #: The bundle's plans played out with queues (`_PlayedOut`) at most once per this many times their own
 #: time (about a tenth of the price iterations' time); 0: never.
 PLAYED_OUT_SPACING = 9.0
+#: The waited steps at which `queue_prices` prices the step a plug-step spares each queueing car (at
+#: most its own): the selfish plan's queues wait far longer than a coordinated plan's cars do (its
+#: own waits, 20-30 steps at a one-plug station, priced the station's plug-steps at 80-150 where the
+#: stronger iterations take them to 0-11). Irish 1000 cars, 12 waited steps, seeds 1-3, best bound
+#: after 5 / 10 / 15 iterations: 2 waited steps +65 / +166 / +145, +125 / +113 / +103, +176 / +392 /
+#: +189 over the mean-wait prices before; 1 and 3 no better (docs/scalable.md, "Chained queue prices").
+QUEUE_WAITS = 2
 
 
 @dataclass
@@ -341,7 +348,7 @@ class _Best:
 def init_prices_from(eng: Engine, sim: SimResult) -> None:
     """Prices that make the plan `sim` look locally consistent: congestion at the marginal cost of the
     observed flows, stations at +-C by the side of rho*S they are on (and above it when full), plus,
-    where a full station has cars waiting, what a plug-step there is worth to them (`queue_prices`)."""
+    where a full station has cars waiting, what a plug-step there spares its queue (`queue_prices`)."""
     if eng.w_cong > 0:
         eng.mu = eng.w_cong * np.maximum(2.0 * sim.v, 1.0)
     if eng.st_all.size:
@@ -350,28 +357,44 @@ def init_prices_from(eng: Engine, sim: SimResult) -> None:
 
 
 def queue_prices(eng: Engine, sim: SimResult) -> np.ndarray:
-    """Per (station, step), shaped as `eng.lam`: where the station is full in the plan `sim` and cars
-    wait there, the waiting increment w_wait*(2W+1) at those cars' mean waited steps W (their whole
-    trip's, W0 included), the waiting a plug-step there would spare the queue's next car; 0 elsewhere.
+    """Per (station, step), shaped as `eng.lam`: what a plug-step more would spare the queue behind it
+    in the plan `sim`. Through a busy period of a station (full, and cars waiting there), one car more
+    charging at step t lets every car still queueing there after t (its last wait at that station in
+    t..the period's end) start a step sooner: each saves its last waiting step, w(2W - 1), priced at
+    min(W, QUEUE_WAITS) waited steps (a coordinated plan's waits, not the uncoordinated queue's), and
+    on a station of S plugs one car in S of them is in that plug's chain. 0 outside busy periods.
     The stronger price iterations' station prices, the block of prices that converges slowest, start
-    nearer where they end: after 10 / 15 / 20 of them at 12 waited steps from the selfish plan (Irish
-    1000 cars, seeds 1-3) bounds 110-432 / 152-237 / 153-194 higher; in 5 s solves, whose stronger
-    iterations start from the selfish plan's (`_bound_refinement(cold=True)`), +190 / +213 / +252 on
-    average (docs/scalable.md)."""
-    out = np.zeros((eng.st_all.size, eng.H))
-    if eng.w_wait <= 0 or not eng.st_all.size or not sim.decisions:
+    nearer where they end (docs/scalable.md, "Chained queue prices")."""
+    n_rows = eng.st_all.size
+    out = np.zeros((n_rows, eng.H))
+    if eng.w_wait <= 0 or not n_rows or not sim.decisions:
         return out
     rows = plan_rows(sim)
     car, k, kind, node = rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 4]
     row = eng.st_row[node]
     at = (kind == K_WAIT) & (row >= 0)
     car, k, row = car[at], k[at], row[at]
-    waited = np.zeros_like(out)
     count = np.zeros_like(out)
-    np.add.at(waited, (row, k), (eng.w0 + sim.W)[car])
     np.add.at(count, (row, k), 1.0)
-    full = (eng.S_all[:, None] <= sim.U) & (count > 0)
-    out[full] = eng.w_wait * (2.0 * waited[full] / count[full] + 1.0)
+    busy = (eng.S_all[:, None] <= sim.U) & (count > 0)
+    # each car's last wait at each station, where that step is busy: it queued there until then
+    key = car * n_rows + row
+    last = np.full(eng.n_cars * n_rows, -1)
+    np.maximum.at(last, key, k)
+    pair = np.flatnonzero(last >= 0)
+    last_car, last_row, last_k = pair // n_rows, pair % n_rows, last[pair]
+    queued = busy[last_row, last_k]
+    waited = np.minimum(eng.w0 + sim.W, QUEUE_WAITS)[last_car[queued]]
+    spared = np.zeros_like(out)
+    np.add.at(spared, (last_row[queued], last_k[queued]), eng.w_wait * (2.0 * waited - 1.0))
+    # summed from each busy step to its period's end: the sums from t on, less those after the end
+    after = np.cumsum(spared[:, ::-1], axis=1)[:, ::-1]
+    after = np.concatenate([after, np.zeros((n_rows, 1))], axis=1)
+    steps = np.arange(eng.H)
+    idle_after = np.where(~busy, steps[None, :], eng.H)  # the first step from t on that is not busy
+    end = np.minimum.accumulate(idle_after[:, ::-1], axis=1)[:, ::-1]
+    chained = after[:, :-1] - np.take_along_axis(after, end, axis=1)
+    out[busy] = (chained / eng.S_all[:, None])[busy]
     return out
 
 
@@ -563,16 +586,18 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
                       post: Callable[[np.ndarray], object] | None = None,
                       on_slices: Callable[[list[np.ndarray]], object] | None = None,
                       on_mode: Callable[[str, float], object] | None = None, cold: bool = False,
-                      cut_plans: CutPlans | None = None) -> None:
+                      cut_plans: CutPlans | None = None) -> bool:
     """The price iterations until `dual_end` (`share` seconds of the budget are theirs), the last
     STRONG_SHARE of them given to price iterations on the relaxation with waiting priced per path
-    where STRONG_MIN_ITERATIONS of those fit (up to MIP_MAX_CARS cars the last INTEGER_SHARE of that
+    where STRONG_MIN_ITERATIONS of those fit (on a `cold` start all of them: the cheaper ones' prices
+    are not where the stronger ones start; up to MIP_MAX_CARS cars the last INTEGER_SHARE of that
     window chooses one of the plans they generated per car, a MIP), else to one waited-steps DP at the
     best prices where that fits (only its own time is taken from the price iterations), else to
     nothing. `post` is shown the plans of every stronger price iteration (the search's MIPs choose
     among them), `on_slices` their value tensors (`strong_prices`). `selfish`: the selfish plan priced
     on `eng`. On a `cold` start the stronger iterations start from its start prices, its queue prices
-    included (on a warm one from the best bound's, the previous tick's)."""
+    included (on a warm one from the best bound's, the previous tick's). Returns whether stronger
+    iterations ran: the cheaper ones after them cannot reach their bound (so none are run)."""
     window = STRONG_SHARE * share
     scratch_fresh = _scratch_fresh(eng)  # no first touch where the spare holds the second tensor
     waited_cost = _waited_cost(eng, dual, scratch_fresh)
@@ -589,11 +614,14 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         on_mode(mode, each)
     reserve = window if mode == "strong" else waited_cost if mode == "waited" else 0.0
     first_lower = dual.lower
-    _dual_loop(eng, best, dual, dual_end - reserve, target_gap, max_iterations)
+    if not (cold and mode == "strong"):
+        # a cold start's stronger iterations start from the selfish plan's prices, not from theirs
+        # (below): there the cheaper iterations would only take time from them
+        _dual_loop(eng, best, dual, dual_end - reserve, target_gap, max_iterations)
     if mode == "waited" and dual.lower <= first_lower:
         # still at the starting prices, where no car waits and pricing waiting per path gains nothing
         _dual_loop(eng, best, dual, dual_end, target_gap, max_iterations)
-        return
+        return False
     if mode != "strong" and _gap(best) > target_gap:  # say why the stronger bound was not sought
         notes.append("no price iterations with waiting priced per path: " + (
             f"3 value tensors would take {3 * eng.tensor_bytes / 1e9:.1f} GB"
@@ -601,8 +629,9 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
             f"{STRONG_MIN_ITERATIONS} of them (about {each:.2f} s each at "
             f"{cap} waited steps, {strong_cost:.2f} s the first) would not fit the {window:.2f} s window"))
     if not mode or _gap(best) <= target_gap or best.sim is None or dual.prices is None:
-        return
+        return False
     center = (dual.prices[0].copy(), dual.prices[1].copy())
+    strong_ran = False
     if mode == "strong":
         if cold:
             # not the price iterations' best: theirs price waiting by one price per group, and their
@@ -638,6 +667,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
                            on_plans=collect, on_bound=on_bound, on_slices=on_slices, method=STRONG_METHOD,
                            cut_plans=cut_plans)
         best.iterations += st.iterations  # `max_iterations` counts the price iterations of both kinds
+        strong_ran = st.iterations > 0
         # (each better bound is already the best one where it beat it: `on_bound`)
         notes.append(f"price iterations with waiting priced per path (exact to {cap} waited steps): "
                      f"{st.iterations}, bound {st.lower:.2f} (price iterations {dual.lower:.2f})")
@@ -669,6 +699,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     # the price iterations go on from their best prices (the engine's value tensors are the DP's)
     eng.mu, eng.lam = dual.prices[0].copy(), dual.prices[1].copy()
     dual.pending = None
+    return strong_ran
 
 
 def _enough(target_gap: float, shared: Any, latest: LatestValue | None = None,
@@ -1093,12 +1124,15 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             dropped += not feed.post(rows.astype(np.int32))
 
         try:
-            _bound_refinement(eng, best, dual, selfish_priced, deadline, remaining, target_gap,
-                              max_iterations, notes, post=post, on_slices=slices_done, on_mode=mode_chosen,
-                              cold=warm_start is None, cut_plans=cut_plans)
+            strong_ran = _bound_refinement(eng, best, dual, selfish_priced, deadline, remaining, target_gap,
+                                           max_iterations, notes, post=post, on_slices=slices_done,
+                                           on_mode=mode_chosen, cold=warm_start is None, cut_plans=cut_plans)
             if child is None:  # the stronger iterations ended before the launch (target reached, or no time)
                 launch(start if best.sim is None else best.sim)
-            _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)
+            if not strong_ran:
+                # after stronger iterations the cheaper ones cannot reach their bound, and their passes
+                # would only slow the search on the other core (both are bound by memory bandwidth)
+                _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)
         except BaseException:
             if child is not None:
                 child.close()  # not left running (it is not daemonic) when the price iterations fail
