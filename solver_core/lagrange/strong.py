@@ -208,7 +208,10 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
     """`strong_prices`' iterations, along the waited-steps slices `stacks`."""
     cap = stacks[0].shape[0] - 1
     theta, stall = FIRST_THETA, 0
-    per_iter = 0.0
+    # the next iteration's expected seconds: the last ones' own time (a running mean) and the mean time
+    # of the callbacks per iteration, apart: a rare slow callback (the late hand-over's 0.2 s at 1000
+    # Irish cars) in the running mean had stopped the iterations early for the next few
+    per_iter, own_iter, called_s = 0.0, 0.0, 0.0
     bundle: ProximalBundle | None = None
     # the tail prices, per block and group, from the cap's increment
     tails = ([np.full(blk.G, eng.w_wait * (2 * cap + 1)) for blk in eng.blocks]
@@ -231,11 +234,15 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
             if stall >= STALL:
                 theta, stall = 0.5 * theta, 0
         v, u, rows = best_responses(eng, stacks, tail=tails)
+        calling = time.perf_counter()
         if on_plans is not None:
             on_plans(rows)
         if cut_plans is not None and method == "bundle":
             cut_plans.record(0 if bundle is None else bundle.added, rows)  # the number of the cut it adds
-        if on_slices is not None and on_slices(stacks) is True:
+        stop = on_slices is not None and on_slices(stacks) is True
+        called = time.perf_counter() - calling
+        called_s += called
+        if stop:
             break  # e.g. a plan made along them reached the target gap
         g_mu = v - v_star if eng.w_cong > 0 else np.zeros_like(eng.mu)
         g_lam = (u - u_star).astype(float)
@@ -263,8 +270,9 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
                 eng.mu = eng.mu + (theta * gap / n_mu) * g_mu
             if n_lam > 0:
                 eng.lam = eng.lam + (theta * gap / n_lam) * g_lam
-        now = time.perf_counter()
-        per_iter = now - started if best.iterations == 1 else 0.5 * (per_iter + now - started)
+        own = time.perf_counter() - started - called
+        own_iter = own if best.iterations == 1 else 0.5 * (own_iter + own)
+        per_iter = own_iter + called_s / best.iterations
     if best.prices is not None:
         eng.mu, eng.lam = best.prices[0].copy(), best.prices[1].copy()
     return best
