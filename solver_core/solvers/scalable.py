@@ -114,10 +114,15 @@ STRONG_METHOD = "bundle"
 #: 8.3 % with 8, 9.1 % with 12; Irish 2000 / 15 s 12.2 % with 7, 11.1 % with 12; Sioux Falls 2000 /
 #: 15 s 14.0 % with 8, 11.5 % with 12, 10.7 % with 16. Not raised where it gives fewer: with tail
 #: prices and the bound taken again with FINAL_EXTRA_CAP more waited steps a lower cap's iterations
-#: bound as high (docs/scalable.md).
+#: bound as high (docs/scalable.md). 24 iterations, not 16, with WAITED_MAX_BYTES at 1.6 GB (2026-12-22,
+#: tenth session, in turn, cold): Irish 1000 cars / 5 s, seeds 1-3 twice, 12-13 waited steps and
+#: 21-24 iterations against 15 and 19-21 (where 1 GB had held the cap), stated 2.26-2.89 % (median
+#: 2.62 %) against 2.64-3.15 % (3.08 %); Irish 2000 / 15 s 24 waited steps against 15, 2.31 / 2.72 %
+#: against 2.81 / 3.28 % (bounds +596 / +838). With 16 iterations and 1.6 GB the 5 s solves took
+#: 20-21 waited steps and 14-15 iterations: 3.26-4.01 %.
 STRONG_MIN_CAP = 4
 STRONG_MAX_CAP = 24
-STRONG_ITERATIONS = 16
+STRONG_ITERATIONS = 24
 #: They run only where this many fit in their window, their tensors' allocation included (else one
 #: waited-steps DP at the best prices): Chicago-Sketch at 1000 cars / 5 s, where memory allows 3
 #: waited steps (4 tensors of 245 MB), stated 2.4 % while they ran there (how many was not recorded)
@@ -125,8 +130,9 @@ STRONG_ITERATIONS = 16
 STRONG_MIN_ITERATIONS = 8
 #: Memory their value tensors may take; below two waited steps the stronger bound is one waited-steps
 #: DP at the best prices, from two tensors (Chicago-Sketch at 1000 cars: 245 MB a tensor, whose first
-#: touch costs about 0.5 s on this VM).
-WAITED_MAX_BYTES = 1e9
+#: touch costs about 0.5 s on this VM). 1.6 GB holds 24 waited steps at 2000 Irish cars (25 tensors
+#: of 60 MB); the machine has 24 GB.
+WAITED_MAX_BYTES = 1.6e9
 #: Waited steps of that single DP, and the fewest of the warm start's bound at the previous prices.
 WAITED_BOUND_CAP = 4
 #: The warm start's bound at the previous prices tracks the waited steps the stronger iterations would
