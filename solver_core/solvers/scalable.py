@@ -235,8 +235,12 @@ LAUNCH_MIN_SEARCH = 4.0
 #: on average (seeds 1-3, three runs against two), within the runs' spread. At 0.5 / 0.7 / 0.6 and
 #: 0.8 no better over two runs. On a warm start too, after the relinking with the first slices' walk
 #: (the next tick, 15 s, target 0, two pairs each): 2000 Irish cars -178 / -202, 2000 Sioux Falls cars
-#: -48 / -168; 1000 Irish cars in 5 s +26 on average over six pairs.
-LATE_SHARES: tuple[float, ...] = (0.6,)
+#: -48 / -168; 1000 Irish cars in 5 s +26 on average over six pairs. At 0.7 since the chained queue
+#: prices and the caps for 24 iterations (2026-12-22, tenth session, in turn, cold): Irish 2000 / 15 s
+#: at the 2 % target in all three solves of seed 1 (13.1-13.3 s; 2.16-2.23 % at 0.6), seed 2 2.39-2.42 %
+#: against 2.44-2.48 %; Irish 1000 / 5 s within the spread (median 2.59 % against 2.69 %, seeds 1-3
+#: twice).
+LATE_SHARES: tuple[float, ...] = (0.7,)
 RELINK_MIN_SECONDS = 0.5
 #: The choice between the two plans is skipped where the dearer costs more than this share above the
 #: cheaper (the cheaper is searched on): at 2000 cars its MIP took 1.46-1.65 s of the 5.5 s left after
