@@ -278,6 +278,12 @@ def test_cold_stronger_iterations_start_from_the_selfish_plans_queue_prices(data
     assert queued.max() > 0  # the selfish plan queues at some full station
     scalable.init_prices_from(eng, selfish)
     assert np.array_equal(mu, eng.mu) and np.array_equal(lam, eng.lam)
+    # no cheaper price iterations but the first bound's, before the stronger ones or after them
+    strong = [n for n in s.notes if n.startswith("price iterations with waiting priced per path")]
+    assert len(strong) == 1
+    ran = int(strong[0].split(": ")[1].split(",")[0])
+    total = int(s.status.message.split(" after ")[1].split(" price iterations")[0])
+    assert ran > 0 and total == ran + 1
 
 
 def test_waited_passes_count_the_rows_the_slices_compute(data_dir) -> None:  # type: ignore[no-untyped-def]
