@@ -8,10 +8,12 @@
    time-node-energy graph; cars sharing (vehicle, destination, arrival level) share one float32
    value tensor, computed by a backward DP over the time layers (a compiled kernel).
 2. Dual value = sum of best responses + copy sub-problem minima (less a float32 rounding margin): a
-   valid lower bound at any prices. Prices move by Polyak subgradient steps towards the best plan
-   with one waiting price per destination group, then, for most of the budget, by a proximal bundle
-   method on the stronger relaxation where each car's waiting is priced per path
-   (`solver_core.lagrange.strong`, `solver_core.lagrange.bundle`).
+   valid lower bound at any prices. Prices move by a proximal bundle method on the stronger
+   relaxation where each car's waiting is priced per path (`solver_core.lagrange.strong`,
+   `solver_core.lagrange.bundle`), on a cold start from the selfish plan's marginal costs and its
+   queues' chained prices (`queue_prices`); on a warm start first by Polyak subgradient steps with
+   one waiting price per destination group, and by those alone where the stronger iterations do not
+   fit the budget.
 3. Primal: capacity-aware forward simulations under the prices now and then, then a local search
    (`solver_core.lagrange.improve`) that re-plans small batches of cars against the others' real
    marginal costs and keeps only improvements, with rounds of small MIPs choosing among the plans
