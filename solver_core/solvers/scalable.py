@@ -265,8 +265,9 @@ PLAYED_OUT_SPACING = 9.0
 #: most its own): the selfish plan's queues wait far longer than a coordinated plan's cars do (its
 #: own waits, 20-30 steps at a one-plug station, priced the station's plug-steps at 80-150 where the
 #: stronger iterations take them to 0-11). Irish 1000 cars, 12 waited steps, seeds 1-3, best bound
-#: after 5 / 10 / 15 iterations: 2 waited steps +65 / +166 / +145, +125 / +113 / +103, +176 / +392 /
-#: +189 over the mean-wait prices before; 1 and 3 no better (docs/scalable.md, "Chained queue prices").
+#: after 5 / 10 / 15 iterations: +61 / +141 / +152, +68 / +93 / +153, +114 / +370 / +189 over the
+#: mean-wait prices before; every car at 1 or 3 waited steps no better (docs/scalable.md, "Chained
+#: queue prices").
 QUEUE_WAITS = 2
 
 
@@ -600,9 +601,9 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
                       on_mode: Callable[[str, float], object] | None = None, cold: bool = False,
                       cut_plans: CutPlans | None = None) -> bool:
     """The price iterations until `dual_end` (`share` seconds of the budget are theirs), the last
-    STRONG_SHARE of them given to price iterations on the relaxation with waiting priced per path
-    where STRONG_MIN_ITERATIONS of those fit (on a `cold` start all of them: the cheaper ones' prices
-    are not where the stronger ones start; up to MIP_MAX_CARS cars the last INTEGER_SHARE of that
+    STRONG_SHARE of them (on a `cold` start all of them, as the cheaper ones' prices are not where
+    the stronger ones start) given to price iterations on the relaxation with waiting priced per path
+    where STRONG_MIN_ITERATIONS of those fit (up to MIP_MAX_CARS cars the last INTEGER_SHARE of that
     window chooses one of the plans they generated per car, a MIP), else to one waited-steps DP at the
     best prices where that fits (only its own time is taken from the price iterations), else to
     nothing. `post` is shown the plans of every stronger price iteration (the search's MIPs choose
