@@ -12,8 +12,8 @@
    relaxation where each car's waiting is priced per path (`solver_core.lagrange.strong`,
    `solver_core.lagrange.bundle`), on a cold start from the selfish plan's marginal costs and its
    queues' chained prices (`queue_prices`); on a warm start first by Polyak subgradient steps with
-   one waiting price per destination group, and by those alone where the stronger iterations do not
-   fit the budget.
+   one waiting price per destination group. On either start, where the stronger iterations do not
+   fit the budget, the Polyak steps alone move them.
 3. Primal: capacity-aware forward simulations under the prices now and then, then a local search
    (`solver_core.lagrange.improve`) that re-plans small batches of cars against the others' real
    marginal costs and keeps only improvements, with rounds of small MIPs choosing among the plans
@@ -609,8 +609,10 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     nothing. `post` is shown the plans of every stronger price iteration (the search's MIPs choose
     among them), `on_slices` their value tensors (`strong_prices`). `selfish`: the selfish plan priced
     on `eng`. On a `cold` start the stronger iterations start from its start prices, its queue prices
-    included (on a warm one from the best bound's, the previous tick's). Returns whether stronger
-    iterations ran: the cheaper ones after them cannot reach their bound (so none are run)."""
+    included (on a warm one from the best bound's, the previous tick's). The cap and whether the
+    stronger iterations fit are judged on STRONG_SHARE of `share` on either start. Returns whether
+    stronger iterations ran: the callers then run no cheaper ones after them (at 1000 Irish cars
+    their bound was far below, 34.9k against 38.3k, and they would slow the search on the other core)."""
     window = STRONG_SHARE * share
     scratch_fresh = _scratch_fresh(eng)  # no first touch where the spare holds the second tensor
     waited_cost = _waited_cost(eng, dual, scratch_fresh)
@@ -712,6 +714,11 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     # the price iterations go on from their best prices (the engine's value tensors are the DP's)
     eng.mu, eng.lam = dual.prices[0].copy(), dual.prices[1].copy()
     dual.pending = None
+    if dual.init_prices:
+        # a cold start whose cheaper iterations never took their first step (the stronger ones went
+        # first): their next evaluation is at the incumbent's start prices, not the first bound's again
+        init_prices_from(eng, best.sim)
+        dual.init_prices = False
     return strong_ran
 
 
@@ -1143,8 +1150,8 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             if child is None:  # the stronger iterations ended before the launch (target reached, or no time)
                 launch(start if best.sim is None else best.sim)
             if not strong_ran:
-                # after stronger iterations the cheaper ones cannot reach their bound, and their passes
-                # would only slow the search on the other core (both are bound by memory bandwidth)
+                # after stronger iterations the cheaper ones' bound was far below theirs (measured), and
+                # their passes would only slow the search on the other core (both bound by memory bandwidth)
                 _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)
         except BaseException:
             if child is not None:
@@ -1204,13 +1211,15 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             played_out.offer(eng, best)
             return _gap(best) <= target_gap
 
-        _bound_refinement(eng, best, dual, selfish_priced, dual_end, (1.0 - search_share) * remaining,
-                          target_gap, max_iterations, notes, post=lambda rows: generated.append(rows.copy()),
-                          on_slices=played, cold=warm_start is None, cut_plans=played_out.plans)
+        strong_ran = _bound_refinement(eng, best, dual, selfish_priced, dual_end, (1.0 - search_share) * remaining,
+                                       target_gap, max_iterations, notes,
+                                       post=lambda rows: generated.append(rows.copy()), on_slices=played,
+                                       cold=warm_start is None, cut_plans=played_out.plans)
         played_out.note(notes)
         more, mip_accepted, lns_accepted, pooled = search(deadline, last=True)
         counts = (first + more, mip_accepted, lns_accepted, pooled)
-        _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)  # time the search left over
+        if not strong_ran:
+            _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)  # time the search left over
     gap = _gap(best)
     if counts is None:
         search_note = "counts unknown (its process gave no final answer)"
