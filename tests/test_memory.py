@@ -132,6 +132,16 @@ def test_a_filled_arrays_mapping_is_reused_once_it_is_dropped_and_never_while_in
     assert sum(len(m) for ms in memory._recycled.values() for m in ms) <= memory.RECYCLE_BYTES
 
 
+def _no_pooled_tensors() -> None:
+    """An empty tensor pool: engines of earlier tests awaiting collection are collected first (else
+    their tensors would enter the pool after it was emptied, and the next engine of their shape take
+    one of them: these tests failed now and then after tests/test_primal.py)."""
+    import gc
+
+    gc.collect()
+    memory.release_tensors()
+
+
 def test_an_engine_made_to_wipe_its_value_tensors_on_fork_keeps_them_here_and_a_child_sees_zeros() -> None:
     """The scalable solver's engine (`Engine(..., wipe_on_fork=True)`): its search child never reads the
     value tensors, so they are not shared with it, and this process's next backward pass copies no page."""
@@ -144,6 +154,7 @@ def test_an_engine_made_to_wipe_its_value_tensors_on_fork_keeps_them_here_and_a_
 
     disc = Discretisation(sioux_falls(30, seed=1))
     setups, _ = split_cars(disc)
+    _no_pooled_tensors()  # `plain` gets a fresh tensor: a pooled one keeps old values where no car can be
     plain, wiped = Engine(disc, setups), Engine(disc, setups, wipe_on_fork=True)
     for eng in (plain, wiped):
         eng.backward()
@@ -204,7 +215,7 @@ def test_an_engine_given_a_pooled_value_tensor_computes_what_a_fresh_one_does() 
 
     disc = Discretisation(sioux_falls(30, seed=1))
     setups, _ = split_cars(disc)
-    memory.release_tensors()
+    _no_pooled_tensors()
     first = Engine(disc, setups[:12])
     first.mu = first.mu + np.random.default_rng(2).random(first.mu.shape)  # other prices, other values
     first.backward()

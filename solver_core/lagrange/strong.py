@@ -211,12 +211,13 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
     # the next iteration's expected seconds: the last ones' own time (a running mean) and the mean time
     # of the callbacks per iteration, apart: a rare slow callback (the late hand-over's 0.2 s at 1000
     # Irish cars) in the running mean had stopped the iterations early for the next few
-    per_iter, own_iter, called_s = 0.0, 0.0, 0.0
+    own_iter, called_s = 0.0, 0.0
     bundle: ProximalBundle | None = None
     # the tail prices, per block and group, from the cap's increment
     tails = ([np.full(blk.G, eng.w_wait * (2 * cap + 1)) for blk in eng.blocks]
              if TAIL_PRICES and eng.w_wait > 0 else None)
-    while best.iterations < max_iterations and (started := time.perf_counter()) + per_iter <= deadline:
+    while (best.iterations < max_iterations
+           and (started := time.perf_counter()) + own_iter + called_s / max(1, best.iterations) <= deadline):
         waited = eng.waited_values(cap, deadline=deadline, into=stacks, tail=tails)
         if waited is None:
             break  # the DP would end past the deadline
@@ -272,7 +273,6 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
                 eng.lam = eng.lam + (theta * gap / n_lam) * g_lam
         own = time.perf_counter() - started - called
         own_iter = own if best.iterations == 1 else 0.5 * (own_iter + own)
-        per_iter = own_iter + called_s / best.iterations
     if best.prices is not None:
         eng.mu, eng.lam = best.prices[0].copy(), best.prices[1].copy()
     return best

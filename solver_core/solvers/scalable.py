@@ -119,7 +119,7 @@ STRONG_METHOD = "bundle"
 #: bound as high (docs/scalable.md). 24 iterations, not 16, with WAITED_MAX_BYTES at 1.6 GB (2026-12-22,
 #: tenth session, in turn, cold): Irish 1000 cars / 5 s, seeds 1-3 twice, 12-13 waited steps and
 #: 21-24 iterations against 15 and 19-21 (where 1 GB had held the cap), stated 2.26-2.89 % (median
-#: 2.62 %) against 2.64-3.15 % (3.08 %); Irish 2000 / 15 s 24 waited steps against 15, 2.31 / 2.72 %
+#: 2.63 %) against 2.64-3.15 % (3.08 %); Irish 2000 / 15 s 24 waited steps against 15, 2.31 / 2.72 %
 #: against 2.81 / 3.28 % (bounds +596 / +838). With 16 iterations and 1.6 GB the 5 s solves took
 #: 20-21 waited steps and 14-15 iterations: 3.26-4.01 %.
 STRONG_MIN_CAP = 4
@@ -391,11 +391,11 @@ def queue_prices(eng: Engine, sim: SimResult) -> np.ndarray:
     np.add.at(count, (row, k), 1.0)
     busy = (eng.S_all[:, None] <= sim.U) & (count > 0)
     # each car's last wait at each station, where that step is busy: it queued there until then
-    key = car * n_rows + row
-    last = np.full(eng.n_cars * n_rows, -1)
-    np.maximum.at(last, key, k)
-    pair = np.flatnonzero(last >= 0)
-    last_car, last_row, last_k = pair // n_rows, pair % n_rows, last[pair]
+    order = np.lexsort((k, row, car))
+    car, row, k = car[order], row[order], k[order]
+    is_last = np.ones(car.size, dtype=bool)
+    is_last[:-1] = (car[1:] != car[:-1]) | (row[1:] != row[:-1])
+    last_car, last_row, last_k = car[is_last], row[is_last], k[is_last]
     queued = busy[last_row, last_k]
     waited = np.minimum(eng.w0 + sim.W, QUEUE_WAITS)[last_car[queued]]
     spared = np.zeros_like(out)
@@ -452,6 +452,10 @@ class _Dual:
     value tensors of those prices stay in the engine until then: the search uses sub-engines)."""
 
     init_prices: bool = False  # cold start: the next step sets prices from the incumbent
+    #: stronger iterations ran (`_bound_refinement`): no cheaper ones follow them, as their bound was far
+    #: below (34.9k against 38.3k at 1000 Irish cars) and their passes, bound by memory bandwidth as the
+    #: search is, would only slow the search on the other core
+    superseded: bool = False
     theta: float = 1.0
     stall: int = 0
     per_iter: float = 0.0
@@ -481,8 +485,8 @@ def _dual_loop(eng: Engine, best: _Best, dual: _Dual, deadline: float, target_ga
                max_iterations: int) -> None:
     """Price iterations, each a step from the last prices, a backward pass, the dual value (a bound)
     and now and then two capacity-aware primal simulations; until `target_gap`, until the next one
-    would pass `deadline`, or `max_iterations` in all."""
-    while best.iterations < max_iterations and _gap(best) > target_gap:
+    would pass `deadline`, or `max_iterations` in all; none once stronger ones ran (`_Dual.superseded`)."""
+    while not dual.superseded and best.iterations < max_iterations and _gap(best) > target_gap:
         t = time.perf_counter()
         if t + dual.per_iter > deadline:
             return
@@ -599,7 +603,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
                       post: Callable[[np.ndarray], object] | None = None,
                       on_slices: Callable[[list[np.ndarray]], object] | None = None,
                       on_mode: Callable[[str, float], object] | None = None, cold: bool = False,
-                      cut_plans: CutPlans | None = None) -> bool:
+                      cut_plans: CutPlans | None = None) -> None:
     """The price iterations until `dual_end` (`share` seconds of the budget are theirs), the last
     STRONG_SHARE of them (on a `cold` start all of them, as the cheaper ones' prices are not where
     the stronger ones start) given to price iterations on the relaxation with waiting priced per path
@@ -610,9 +614,8 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     among them), `on_slices` their value tensors (`strong_prices`). `selfish`: the selfish plan priced
     on `eng`. On a `cold` start the stronger iterations start from its start prices, its queue prices
     included (on a warm one from the best bound's, the previous tick's). The cap and whether the
-    stronger iterations fit are judged on STRONG_SHARE of `share` on either start. Returns whether
-    stronger iterations ran: the callers then run no cheaper ones after them (at 1000 Irish cars
-    their bound was far below, 34.9k against 38.3k, and they would slow the search on the other core)."""
+    stronger iterations fit are judged on STRONG_SHARE of `share` on either start. Where stronger
+    iterations ran, no cheaper ones follow (`_Dual.superseded`)."""
     window = STRONG_SHARE * share
     scratch_fresh = _scratch_fresh(eng)  # no first touch where the spare holds the second tensor
     waited_cost = _waited_cost(eng, dual, scratch_fresh)
@@ -636,7 +639,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     if mode == "waited" and dual.lower <= first_lower:
         # still at the starting prices, where no car waits and pricing waiting per path gains nothing
         _dual_loop(eng, best, dual, dual_end, target_gap, max_iterations)
-        return False
+        return
     if mode != "strong" and _gap(best) > target_gap:  # say why the stronger bound was not sought
         notes.append("no price iterations with waiting priced per path: " + (
             f"3 value tensors would take {3 * eng.tensor_bytes / 1e9:.1f} GB"
@@ -644,9 +647,8 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
             f"{STRONG_MIN_ITERATIONS} of them (about {each:.2f} s each at "
             f"{cap} waited steps, {strong_cost:.2f} s the first) would not fit the {window:.2f} s window"))
     if not mode or _gap(best) <= target_gap or best.sim is None or dual.prices is None:
-        return False
+        return
     center = (dual.prices[0].copy(), dual.prices[1].copy())
-    strong_ran = False
     if mode == "strong":
         if cold:
             # not the price iterations' best: theirs price waiting by one price per group, and their
@@ -682,7 +684,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
                            on_plans=collect, on_bound=on_bound, on_slices=on_slices, method=STRONG_METHOD,
                            cut_plans=cut_plans)
         best.iterations += st.iterations  # `max_iterations` counts the price iterations of both kinds
-        strong_ran = st.iterations > 0
+        dual.superseded = st.iterations > 0
         # (each better bound is already the best one where it beat it: `on_bound`)
         notes.append(f"price iterations with waiting priced per path (exact to {cap} waited steps): "
                      f"{st.iterations}, bound {st.lower:.2f} (price iterations {dual.lower:.2f})")
@@ -713,13 +715,11 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
             best.set_lower(waited, (center[0].copy(), center[1].copy(), [p.copy() for p in eng.pi]))
     # the price iterations go on from their best prices (the engine's value tensors are the DP's)
     eng.mu, eng.lam = dual.prices[0].copy(), dual.prices[1].copy()
-    dual.pending = None
-    if dual.init_prices:
-        # a cold start whose cheaper iterations never took their first step (the stronger ones went
-        # first): their next evaluation is at the incumbent's start prices, not the first bound's again
-        init_prices_from(eng, best.sim)
-        dual.init_prices = False
-    return strong_ran
+    # the pending step is dropped (its walk would read the value tensors the DP overwrote), but not a
+    # cold start's first one, which only sets the incumbent's start prices: where the cheaper
+    # iterations run again, their next pass is then not at the first bound's prices once more
+    if not dual.init_prices:
+        dual.pending = None
 
 
 def _enough(target_gap: float, shared: Any, latest: LatestValue | None = None,
@@ -965,10 +965,10 @@ class _PlayedOut:
         started = time.perf_counter()
         if PLAYED_OUT_SPACING <= 0 or started < self.due:
             return
-        moves = heaviest_moves(eng.n_cars, self.plans)
-        if moves is None:
+        found = played_out_plan(eng, self.plans)
+        if found is None:
             return
-        plan = evaluate(eng, plan_rows(play_fcfs(eng, moves)), np.arange(eng.n_cars))
+        _, plan = found
         self.played += 1
         if within_capacity(eng, plan):  # by construction it is; never offered if not
             self.cheapest = min(self.cheapest, plan.cost)
@@ -983,6 +983,17 @@ class _PlayedOut:
                          f"{self.cheapest:.2f}, {self.taken} times cheaper than any plan so far")
 
 
+def played_out_plan(eng: Engine, cut_plans: CutPlans) -> tuple[np.ndarray, SimResult] | None:
+    """(decision rows, their cost and counts) of each car's heaviest plan played out with
+    first-come-first-served queues (`heaviest_moves`, `selfish.play_fcfs`); None where no cut weights
+    are held."""
+    moves = heaviest_moves(eng.n_cars, cut_plans)
+    if moves is None:
+        return None
+    rows = plan_rows(play_fcfs(eng, moves))
+    return rows, evaluate(eng, rows, np.arange(eng.n_cars))
+
+
 def bundle_primal_plan(eng: Engine, stacks: list[np.ndarray], prices: tuple[np.ndarray, np.ndarray],
                        cut_plans: CutPlans) -> tuple[np.ndarray, SimResult, str]:
     """(decision rows, their cost and counts, what they are) of the cheaper of two plans within
@@ -995,11 +1006,10 @@ def bundle_primal_plan(eng: Engine, stacks: list[np.ndarray], prices: tuple[np.n
     cars = np.arange(eng.n_cars)
     rounded_rows = rounded_within_capacity_at(eng, stacks, prices, cut_plans)
     rounded = evaluate(eng, rounded_rows, cars)
-    moves = heaviest_moves(eng.n_cars, cut_plans)
-    if moves is None:  # no cut weights: the walk stood in for the rounding
+    found = played_out_plan(eng, cut_plans)
+    if found is None:  # no cut weights: the walk stood in for the rounding
         return rounded_rows, rounded, f"every car walked within capacity ({rounded.cost:.2f})"
-    queued_rows = plan_rows(play_fcfs(eng, moves))
-    queued = evaluate(eng, queued_rows, cars)
+    queued_rows, queued = found
     if queued.cost <= rounded.cost and within_capacity(eng, queued):
         return queued_rows, queued, f"the bundle's plans played out with queues ({queued.cost:.2f}; rounded " \
             f"within capacity {rounded.cost:.2f})"
@@ -1144,15 +1154,12 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             dropped += not feed.post(rows.astype(np.int32))
 
         try:
-            strong_ran = _bound_refinement(eng, best, dual, selfish_priced, deadline, remaining, target_gap,
-                                           max_iterations, notes, post=post, on_slices=slices_done,
-                                           on_mode=mode_chosen, cold=warm_start is None, cut_plans=cut_plans)
+            _bound_refinement(eng, best, dual, selfish_priced, deadline, remaining, target_gap,
+                              max_iterations, notes, post=post, on_slices=slices_done, on_mode=mode_chosen,
+                              cold=warm_start is None, cut_plans=cut_plans)
             if child is None:  # the stronger iterations ended before the launch (target reached, or no time)
                 launch(start if best.sim is None else best.sim)
-            if not strong_ran:
-                # after stronger iterations the cheaper ones' bound was far below theirs (measured), and
-                # their passes would only slow the search on the other core (both bound by memory bandwidth)
-                _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)
+            _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)
         except BaseException:
             if child is not None:
                 child.close()  # not left running (it is not daemonic) when the price iterations fail
@@ -1211,15 +1218,13 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             played_out.offer(eng, best)
             return _gap(best) <= target_gap
 
-        strong_ran = _bound_refinement(eng, best, dual, selfish_priced, dual_end, (1.0 - search_share) * remaining,
-                                       target_gap, max_iterations, notes,
-                                       post=lambda rows: generated.append(rows.copy()), on_slices=played,
-                                       cold=warm_start is None, cut_plans=played_out.plans)
+        _bound_refinement(eng, best, dual, selfish_priced, dual_end, (1.0 - search_share) * remaining,
+                          target_gap, max_iterations, notes, post=lambda rows: generated.append(rows.copy()),
+                          on_slices=played, cold=warm_start is None, cut_plans=played_out.plans)
         played_out.note(notes)
         more, mip_accepted, lns_accepted, pooled = search(deadline, last=True)
         counts = (first + more, mip_accepted, lns_accepted, pooled)
-        if not strong_ran:
-            _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)  # time the search left over
+        _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)  # time the search left over
     gap = _gap(best)
     if counts is None:
         search_note = "counts unknown (its process gave no final answer)"
