@@ -248,6 +248,10 @@ def test_solves_offer_the_played_out_plans_in_either_mode(monkeypatch, parallel)
     """With the search in a child or in this process, the solve plays the bundle's plans out with
     queues now and then, says so, and its schedule costs no more than the cheapest of them (each
     was offered as a plan), through the plan checker."""
+    from solver_core.solvers import scalable as _scalable
+
+    # the search child from the start (as on one core), not launched late with the DP on two threads
+    monkeypatch.setattr(_scalable, "PIPELINED_LAUNCH_SHARE", 0.0)
     import re
 
     from solver_core.scenarios import sioux_falls
@@ -268,6 +272,10 @@ def test_cold_and_warm_solves_hand_the_search_the_rounded_plan_late(monkeypatch)
     """With LATE_SHARES a cold solve and the next tick's warm one round the bundle's primal within
     capacity at that share of their time, the search relinks with it, and the schedules say so and
     are valid."""
+    from solver_core.solvers import scalable as _scalable
+
+    # the search child from the start (as on one core), not launched late with the DP on two threads
+    monkeypatch.setattr(_scalable, "PIPELINED_LAUNCH_SHARE", 0.0)
     from solver_core.rhc import advance
     from solver_core.scenarios import irish
 

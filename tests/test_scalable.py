@@ -315,6 +315,10 @@ def test_search_in_a_child_process_and_in_one(data_dir, monkeypatch) -> None:  #
     """The local search in a forked child (the default where fork exists) and in this process give
     valid schedules that beat their selfish start; a child that fails leaves the price iterations'
     plan, still valid and never worse than selfish, with a note saying so."""
+    from solver_core.solvers import scalable as _scalable
+
+    # the search child from the start (as on one core), not launched late with the DP on two threads
+    monkeypatch.setattr(_scalable, "PIPELINED_LAUNCH_SHARE", 0.0)
     from solver_core.solvers import scalable
     from solver_core.solvers.selfish import solve_selfish_cheapest
 
@@ -322,7 +326,8 @@ def test_search_in_a_child_process_and_in_one(data_dir, monkeypatch) -> None:  #
     base = solve_selfish_cheapest(p).objective
     assert base is not None
     for parallel in (True, False):
-        s, _ = solve_scalable_state(p, time_limit=4, parallel=parallel)
+        # no gap target: the price iterations alone can meet 2 % here before the search has moved a car
+        s, _ = solve_scalable_state(p, time_limit=4, parallel=parallel, target_gap=0.0)
         _valid(p, s)
         moved = next(n for n in s.notes if "local search accepted" in n)
         assert not moved.startswith("plan +") and " 0 group re-plans" not in moved
@@ -374,10 +379,14 @@ def test_an_overrunning_search_child_leaves_its_last_posted_plan(data_dir, monke
     assert mp.active_children() == []
 
 
-def test_parallel_search_inside_a_forked_child(data_dir) -> None:  # type: ignore[no-untyped-def]
+def test_parallel_search_inside_a_forked_child(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """A solve that itself runs in a forked child (a benchmark's, the exact solver's deadline child)
     still forks its search child (it failed with 'daemonic processes are not allowed to have
     children' when the deadline children were daemonic)."""
+    from solver_core.solvers import scalable as _scalable
+
+    # the search child from the start (as on one core), not launched late with the DP on two threads
+    monkeypatch.setattr(_scalable, "PIPELINED_LAUNCH_SHARE", 0.0)
     from solver_core.deadline import call_with_deadline
 
     p = irish(200, seed=3)
@@ -628,6 +637,10 @@ def test_cold_start_launches_the_search_from_a_walk_where_the_iterations_fit(dat
     search LAUNCH_MIN_SEARCH seconds after, the search child is launched after them from their
     capacity walk (a plan within capacity, which the final plan is no dearer than); otherwise it
     starts at once from the selfish plan, and either way the schedule is valid and beats it."""
+    from solver_core.solvers import scalable as _scalable
+
+    # the search child from the start (as on one core), not launched late with the DP on two threads
+    monkeypatch.setattr(_scalable, "PIPELINED_LAUNCH_SHARE", 0.0)
     import re
 
     from solver_core.solvers import scalable
@@ -656,3 +669,29 @@ def test_cold_start_launches_the_search_from_a_walk_where_the_iterations_fit(dat
     assert not any("the local search launched" in n for n in s.notes)
     assert any("local search accepted" in n and " 0 group re-plans" not in n for n in s.notes)
     assert s.objective is not None and s.objective < base - 1.0
+
+
+def test_cold_start_on_two_cores_launches_the_search_late_from_the_bundles_plan(data_dir, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """On a cold start with two cores the stronger iterations run alone, their DP on two threads, until
+    PIPELINED_LAUNCH_SHARE of the time; the search child then starts from the bundle's primal plan and
+    moves cars; the schedule is valid and cheaper than selfish. On one core the child starts at once."""
+    from solver_core.solvers import scalable
+    from solver_core.solvers.selfish import solve_selfish_cheapest
+
+    p = irish(400, seed=2)  # above MIP_MAX_CARS: no MIP over the iterations' plans in this process
+    assert len(p.cars) > scalable.MIP_MAX_CARS
+    base = solve_selfish_cheapest(p).objective
+    assert base is not None
+    s, _ = solve_scalable_state(p, time_limit=4, parallel=True, target_gap=0.0)
+    _valid(p, s)
+    assert s.wall_seconds < 5.0  # within its budget (a launch after the MIP had ended at 5.2 s)
+    launched = [n for n in s.notes if n.startswith("the local search launched") and "two threads, from the bundle" in n]
+    assert len(launched) == 1, s.notes
+    assert float(launched[0].split(" s into")[0].rsplit(" ", 1)[1]) >= 0.5 * scalable.PIPELINED_LAUNCH_SHARE * 4
+    moved = next(n for n in s.notes if "local search accepted" in n)
+    assert " 0 group re-plans" not in moved
+    assert s.objective < base - 1.0
+    monkeypatch.setattr(scalable, "_cores", lambda: 1)
+    one, _ = solve_scalable_state(p, time_limit=3, parallel=True, target_gap=0.0)
+    _valid(p, one)
+    assert not any("on two threads" in n for n in one.notes)

@@ -328,6 +328,11 @@ def test_cap_follows_the_longest_wait_the_window_and_the_memory(data_dir, monkey
     fits = lambda c: (scalable.STRONG_ITERATIONS * scalable._strong_cost(eng, dual, c, fresh=False)  # noqa: E731
                       + scalable._strong_cost(eng, dual, c) <= window)
     assert fits(cap) and not fits(cap + 1)
+    # their DP at 0.6 of its one-thread time (two threads): more waited steps fit the same window
+    faster = scalable._strong_cap(eng, dual, window, None, 0.6)
+    assert cap < faster <= scalable.STRONG_MAX_CAP
+    assert (scalable.STRONG_ITERATIONS * 0.6 * scalable._strong_cost(eng, dual, faster, fresh=False)
+            + scalable._strong_cost(eng, dual, faster) <= window)
     assert scalable._strong_cap(eng, dual, 1e-6, None) == scalable.STRONG_MIN_CAP
     # the bound after the iterations: FINAL_EXTRA_CAP more waited steps, up to 4 above the longest wait
     extra = scalable.FINAL_EXTRA_CAP
@@ -370,7 +375,7 @@ def test_bound_at_their_best_prices_with_more_waited_steps_is_below_the_optimum(
     """With the stronger iterations held at 2 waited steps, the solver takes the bound again at their
     best prices with more waited steps priced exactly: stated in its notes, below the exact optimum,
     and the schedule's bound is the best of all it found."""
-    monkeypatch.setattr(scalable, "_strong_cap", lambda eng, dual, window, plan: 2)
+    monkeypatch.setattr(scalable, "_strong_cap", lambda eng, dual, window, plan, dp_time=1.0: 2)
     p = make()
     optimum = exact_optimum(p)
     # iterations unbounded in number (tight_line's price iterations would take all 500 first)

@@ -37,6 +37,7 @@ from solver_core.lagrange.kernels import (
     priced_drive_costs,
 )
 from solver_core.lagrange.memory import fresh_memory, keep_tensor, reused_tensor
+from solver_core.lagrange.pipeline import pipelined_slices
 from solver_core.vehicle import Vehicle
 
 INF = np.inf
@@ -363,15 +364,21 @@ class Engine:
 
     def _backward_block(self, blk: Block, pi: np.ndarray, dc: np.ndarray, chc: np.ndarray,
                         wait_into: np.ndarray | None = None, *, out: np.ndarray | None = None,
-                        reference: bool = False, first_step: np.ndarray | None = None) -> None:
+                        reference: bool = False, first_step: np.ndarray | None = None,
+                        k_top: int | None = None) -> None:
         """One backward pass over the time layers for all groups of `blk`, into `out` (a tensor shaped
         like `blk.V` with INF outside the levels; default `blk.V`); `dc[e, k]` is the priced cost of
         driving edge e from step k, `chc[s, k, d]` that of charging d levels at station row s in step
         k; a waiting step costs `pi` and leads to the same tensor, or to `wait_into` when given (the
         next waited-steps slice). `first_step`: per node, the first step computed (default the engine's
-        `first_step`; the states before it are left as they are)."""
+        `first_step`; the states before it are left as they are); `k_top`: the steps below it only (the
+        later layers done; default every step, the horizon's layer set here)."""
         V = blk.V if out is None else out
-        V[self.H, :, blk.P: blk.P + blk.L1, :] = blk.vctg
+        if k_top is None or k_top >= self.H:
+            k_top = self.H
+            V[self.H, :, blk.P: blk.P + blk.L1, :] = blk.vctg
+        elif reference:
+            raise ValueError("the numpy pass computes whole passes only (k_top)")
         after_wait = V if wait_into is None else wait_into
         if reference:
             self._backward_block_numpy(blk, V, pi, dc[self.perm], chc, after_wait)
@@ -384,7 +391,7 @@ class Engine:
             backward_slabs(V.reshape(flat), after_wait.reshape(flat), np.tile(pi, blk.L1), chc, self.ch_row, gain_rep,
                            self.out_pad, self.tau, self.head, blk.cons, dc, at_dest,
                            self.first_step if first_step is None else first_step, blk.live, blk.lmin, blk.P, blk.L1,
-                           self.H, G)
+                           self.H, G, k_top)
             return
         if G == 1:  # the level axis contiguous, so the one-group kernel's loops vectorise
             kernel, V, after_wait = backward_one_group, V[..., 0], after_wait[..., 0]
@@ -392,7 +399,7 @@ class Engine:
             kernel = backward_layers
         kernel(V, after_wait, pi, chc, self.ch_row, blk.gain, self.out_pad, self.tau, self.head, blk.cons,
                dc, blk.dest, blk.arr, self.first_step if first_step is None else first_step, blk.live,
-               blk.lmin, blk.P, blk.L1, self.H)
+               blk.lmin, blk.P, blk.L1, self.H, k_top)
 
     def _slab_tables(self, blk: Block, dtype: np.dtype) -> tuple[np.ndarray, np.ndarray]:
         """`kernels.backward_slabs`' per-element tables of block `blk`: the station's gain at each
@@ -445,7 +452,8 @@ class Engine:
 
     def waited_values(self, cap: int, *, keep: bool = True, reference: bool = False, deadline: float | None = None,
                       into: list[np.ndarray] | None = None, tail: list[np.ndarray] | None = None,
-                      scratch: list[np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]] | None:
+                      scratch: list[np.ndarray] | None = None, threads: int = 1
+                      ) -> tuple[np.ndarray, list[np.ndarray]] | None:
         """The waited-steps DP, for re-plans and bounds where waiting must be priced per path: per
         block, value tensors by waited steps s = 0..cap (absolute, W0 included), where a waiting step
         from s costs w_wait*(2s+1), the true quadratic increment, and leads to slice s+1 (slice cap
@@ -466,7 +474,9 @@ class Engine:
         cannot be in slice s sooner (exact: a state a car can be in reads only such states).
         `tail[b]`: per group of block b, the price of a waiting step in slice cap instead of the cap's
         increment; each car's value is then lowered by what that price can overcharge its true waiting
-        (`tail_deficits`), so it stays a lower bound on the car's cost."""
+        (`tail_deficits`), so it stays a lower bound on the car's cost.
+        `threads` 2 (with `keep`): the slices computed on two threads at once (`pipeline`), the same
+        values; the deadline is then judged after each of this thread's slices."""
         f = self.dtype
         dc = self.drive_costs(self.mu).astype(f)
         lam_ch = self.charge_prices()
@@ -485,6 +495,17 @@ class Engine:
                 kept.append(stack)
             else:
                 spare = fresh_memory(blk.V.shape, f, fill=INF) if scratch is None else scratch[b]
+            if keep and threads >= 2 and not reference and cap >= 1:
+                started = time.perf_counter()
+                if not self._piped_slices(blk, stack, cap, tail[b] if tail is not None else None, dc, chc,
+                                          waited_before, fresh, deadline, started, passes_left):
+                    return None
+                for s in range(cap + 1):
+                    m = cs[s0 == s]
+                    values[m] += self.start_values(b, m, stack[s])
+                passes_left -= cap + 1
+                passes_done, passes_s = passes_done + cap + 1, passes_s + time.perf_counter() - started
+                continue
             after: np.ndarray | None = None  # slice s + 1, where a wait from slice s leads (none from cap)
             for s in range(cap, -1, -1):
                 started = time.perf_counter()
@@ -513,6 +534,32 @@ class Engine:
             # value: lowering by (1 + 2 VALUE_RTOL) K keeps it (|V| <= |V - cK| + cK, c <= 2)
             values -= (1.0 + 2.0 * VALUE_RTOL) * self.tail_deficits(cap, tail)[0]
         return values, kept
+
+    def _piped_slices(self, blk: Block, stack: np.ndarray, cap: int, tail: np.ndarray | None, dc: np.ndarray,
+                      chc: np.ndarray, waited_before: int, fresh: bool, deadline: float | None, started: float,
+                      passes_left: int) -> bool:
+        """`waited_values`' slices of block `blk` into `stack` on two threads (`pipeline`): False where
+        the passes left (`passes_left` in all, these included), at this block's pace so far, would end
+        past `deadline`."""
+        f = self.dtype
+        prices = [np.full(blk.G, self.w_wait * (2 * s + 1), dtype=f) if tail is None or s < cap else tail.astype(f)
+                  for s in range(cap + 1)]
+        firsts = [np.minimum(self.first_step + max(0, s - waited_before), self.H) for s in range(cap + 1)]
+
+        def compute(s: int, k_top: int, k_low: int) -> None:
+            if fresh and k_top >= self.H:
+                stack[s].fill(INF)
+            self._backward_block(blk, prices[s], dc, chc, wait_into=None if s == cap else stack[s + 1],
+                                 out=stack[s], first_step=np.maximum(firsts[s], k_low), k_top=k_top)
+
+        def slice_done(s: int) -> bool:
+            if deadline is None or s == 0:
+                return False
+            finished = cap + 1 - s  # slices cap..s, about (this thread's and the other's)
+            now = time.perf_counter()
+            return now + (passes_left - finished) * (now - started) / finished > deadline
+
+        return pipelined_slices(cap, self.H, compute, slice_done)
 
     def waited_passes(self, cap: int) -> float:
         """The waited-steps DP at `cap` in backward passes over every block (`waited_values`): slice s

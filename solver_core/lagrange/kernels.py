@@ -26,8 +26,10 @@ from numba import njit
 def backward_layers(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, chc: np.ndarray, ch_row: np.ndarray,
                     gain: np.ndarray, out_pad: np.ndarray, tau: np.ndarray, head: np.ndarray, cons: np.ndarray,
                     dc: np.ndarray, dest: np.ndarray, arr: np.ndarray, first_step: np.ndarray, live: np.ndarray,
-                    lmin: int, P: int, L1: int, H: int) -> None:  # pragma: no cover - compiled
-    """Fill V[k, n, P + l, g] for k = H-1..0 (V[H] set by the caller): the cheapest of waiting (cost
+                    lmin: int, P: int, L1: int, H: int, k_top: int) -> None:  # pragma: no cover - compiled
+    """Fill V[k, n, P + l, g] for k = k_top-1..0 (V[H] set by the caller; k_top = H for a whole pass,
+    less for a span of layers whose later ones are done, `first_step` raised to the span's first:
+    `Engine.waited_values` pipelines its slices so): the cheapest of waiting (cost
     pi[g], into `after_wait[k+1]`), charging d levels at a station (chc[row, k, d], into V[k+1] d
     levels up, where the station gains d at level l) and driving an out-edge e (dc[e, k], into
     V[min(k+tau_e, H)] at l - cons_e); INF below lmin, 0 at the group's destination from its arrival
@@ -49,7 +51,7 @@ def backward_layers(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, chc: 
     G = V.shape[3]
     Dmax = chc.shape[2] - 1
     best = np.empty((2, G), dtype=V.dtype)
-    for k in range(H - 1, -1, -1):
+    for k in range(k_top - 1, -1, -1):
         for n in range(N):
             if k < first_step[n]:
                 continue
@@ -97,7 +99,7 @@ def backward_layers(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, chc: 
 def backward_one_group(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, chc: np.ndarray, ch_row: np.ndarray,
                        gain: np.ndarray, out_pad: np.ndarray, tau: np.ndarray, head: np.ndarray, cons: np.ndarray,
                        dc: np.ndarray, dest: np.ndarray, arr: np.ndarray, first_step: np.ndarray, live: np.ndarray,
-                       lmin: int, P: int, L1: int, H: int) -> None:  # pragma: no cover - compiled
+                       lmin: int, P: int, L1: int, H: int, k_top: int) -> None:  # pragma: no cover - compiled
     """`backward_layers` for a block of one group, its tensors given as V[k, n, level] (the group axis
     dropped, so the levels are contiguous), vectorised over the levels instead of the groups: each
     option of a (step, node) is one pass over the span of its live levels (a charge of d levels over
@@ -115,7 +117,7 @@ def backward_one_group(V: np.ndarray, after_wait: np.ndarray, pi: np.ndarray, ch
     # gains and charge sizes compared in the values' width, so the charge loop vectorises
     gains = gain.astype(V.dtype)
     sizes = np.arange(Dmax + 1).astype(V.dtype)
-    for k in range(H - 1, -1, -1):
+    for k in range(k_top - 1, -1, -1):
         for n in range(N):
             if k < first_step[n]:
                 continue
@@ -502,7 +504,7 @@ def warm_up() -> None:
             kernel(W, W, np.zeros(1, f), np.zeros((0, 1, 1), f), np.full(1, -1, i64), np.zeros((1, 1), i64),
                    np.full((1, 1), -1, i64), np.ones(0, i64), np.zeros(0, i64), np.zeros(0, i64),
                    np.zeros((0, 1), f), np.zeros(1, i64), np.zeros(1, i64), np.zeros(1, i64),
-                   np.ones((1, 1, 1), np.bool_), 0, 1, 1, 1)
+                   np.ones((1, 1, 1), np.bool_), 0, 1, 1, 1, 1)
         one, none = np.zeros(1, i64), np.zeros(0, i64)
         forward_walk(V, 1, one, one.copy(), one.copy(), one.copy(), np.zeros(1, np.bool_), one, one, one, one.copy(),
                      np.zeros(1), True, 0.1, np.full((1, 1), -1, i64), none, none, none, np.zeros((0, 1)),
@@ -516,7 +518,7 @@ def warm_up() -> None:
         S = np.full((2, 1, 3 * G), np.inf, dtype=f)
         backward_slabs(S, S, np.zeros(G, f), np.zeros((0, 1, 1), f), np.full(1, -1, i64), np.zeros((1, G), f),
                        np.full((1, 1), -1, i64), none, none, none, np.zeros((0, 1), f), np.zeros((1, G), np.bool_),
-                       np.zeros(1, i64), np.ones((1, 1, 1), np.bool_), 0, 1, 1, 1, G)
+                       np.zeros(1, i64), np.ones((1, 1, 1), np.bool_), 0, 1, 1, 1, G, 1)
     for live in (live_states_by_bits, live_states_by_level):
         live(one, one, one, np.full(1, -1, i64), np.zeros((1, 1), i64), 0, np.full((1, 1), -1, i64), none, none, none,
              1, 1, 1)
@@ -530,7 +532,7 @@ def warm_up() -> None:
 def backward_slabs(V: np.ndarray, after_wait: np.ndarray, pi_rep: np.ndarray, chc: np.ndarray, ch_row: np.ndarray,
                    gain_rep: np.ndarray, out_pad: np.ndarray, tau: np.ndarray, head: np.ndarray, cons: np.ndarray,
                    dc: np.ndarray, at_dest: np.ndarray, first_step: np.ndarray, live: np.ndarray, lmin: int,
-                   P: int, L1: int, H: int, G: int) -> None:  # pragma: no cover - compiled
+                   P: int, L1: int, H: int, G: int, k_top: int) -> None:  # pragma: no cover - compiled
     """`backward_layers` for a block of a few groups, each option of a (step, node) taken over its
     whole slab of live levels x groups at once: V and `after_wait` given as V[k, n, level * G + g] (a
     level's groups contiguous, so a span of levels is one contiguous run), `pi_rep` the waiting prices
@@ -545,7 +547,7 @@ def backward_slabs(V: np.ndarray, after_wait: np.ndarray, pi_rep: np.ndarray, ch
     Dmax = chc.shape[2] - 1
     best = np.empty((2, L1 * G), dtype=V.dtype)
     sizes = np.arange(Dmax + 1).astype(gain_rep.dtype)
-    for k in range(H - 1, -1, -1):
+    for k in range(k_top - 1, -1, -1):
         for n in range(N):
             if k < first_step[n]:
                 continue

@@ -171,7 +171,8 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
                   on_plans: Callable[[np.ndarray], object] | None = None,
                   on_bound: Callable[[float, tuple[np.ndarray, np.ndarray]], bool] | None = None,
                   on_slices: Callable[[list[np.ndarray]], object] | None = None,
-                  method: str = "bundle", cut_plans: CutPlans | None = None) -> StrongResult:
+                  method: str = "bundle", cut_plans: CutPlans | None = None,
+                  threads: Callable[[], int] | None = None) -> StrongResult:
     """Steps of a proximal bundle method (`lagrange.bundle`; with `method="polyak"` Polyak subgradient
     steps) on (mu, lam) from `center`, the first towards `target()` (the best plan's cost, read at
     each step; the bundle method uses only the first), with each car priced by the waited-steps DP
@@ -185,7 +186,8 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
     e.g. for a plan within capacity along them (`waited.capacity_walk`), and it stops the iterations
     by returning True. `cut_plans`, with the bundle method, is kept holding the best responses of the
     cuts the bundle holds and the last step's cut weights (`lagrange.primal`: the plans they favour,
-    rounded within capacity).
+    rounded within capacity). `threads()`, read before each iteration: the threads of its waited-steps
+    DP (`Engine.waited_values`; default 1).
     """
     if method not in ("bundle", "polyak"):
         raise ValueError(f"method must be 'bundle' or 'polyak', not {method!r}")
@@ -196,7 +198,7 @@ def strong_prices(eng: Engine, center: tuple[np.ndarray, np.ndarray], deadline: 
     # the slices are allocated once, outside the iterations' timing
     with slice_stacks(eng, cap) as stacks:
         return _iterate(eng, deadline, target, stacks, best, max_iterations, on_plans, on_bound, on_slices,
-                        method, cut_plans)
+                        method, cut_plans, threads)
 
 
 def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: list[np.ndarray], best: StrongResult,
@@ -204,7 +206,7 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
              on_plans: Callable[[np.ndarray], object] | None,
              on_bound: Callable[[float, tuple[np.ndarray, np.ndarray]], bool] | None,
              on_slices: Callable[[list[np.ndarray]], object] | None, method: str,
-             cut_plans: CutPlans | None = None) -> StrongResult:
+             cut_plans: CutPlans | None = None, threads: Callable[[], int] | None = None) -> StrongResult:
     """`strong_prices`' iterations, along the waited-steps slices `stacks`."""
     cap = stacks[0].shape[0] - 1
     theta, stall = FIRST_THETA, 0
@@ -218,7 +220,8 @@ def _iterate(eng: Engine, deadline: float, target: Callable[[], float], stacks: 
              if TAIL_PRICES and eng.w_wait > 0 else None)
     while (best.iterations < max_iterations
            and (started := time.perf_counter()) + own_iter + called_s / max(1, best.iterations) <= deadline):
-        waited = eng.waited_values(cap, deadline=deadline, into=stacks, tail=tails)
+        waited = eng.waited_values(cap, deadline=deadline, into=stacks, tail=tails,
+                                   threads=1 if threads is None else threads())
         if waited is None:
             break  # the DP would end past the deadline
         values = waited[0]

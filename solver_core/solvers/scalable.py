@@ -30,6 +30,7 @@
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import time
 from collections import deque
 from collections.abc import Callable
@@ -243,6 +244,17 @@ LAUNCH_MIN_SEARCH = 4.0
 #: against 2.44-2.48 %; Irish 1000 / 5 s within the spread (median 2.59 % against 2.69 %, seeds 1-3
 #: twice).
 LATE_SHARES: tuple[float, ...] = (0.7,)
+#: On a cold start with two cores or more, the search child is launched only once this share of the
+#: time left after the start plans has passed (judged after each stronger iteration), from the
+#: bundle's primal plan (`bundle_primal_plan`, as the late hand-over's), and until then the stronger
+#: iterations' waited-steps DP runs on two threads (`lagrange.pipeline`: 1.65 times faster at 1000
+#: Irish cars); 0: the search child from the start, as LAUNCH_AFTER says, and the DP on one thread
+#: (so also up to MIP_MAX_CARS cars, where the stronger iterations end early for their plans' MIP).
+#: At 1000 Irish cars in 5 s the search from the selfish plan ended dearer than the bundle's plans
+#: played out in 9 of 9 solves (2026-12-22): its time there is worth more to the price iterations.
+PIPELINED_LAUNCH_SHARE = 0.7
+#: The waited-steps DP's time on two threads, as a share of its time on one (`_strong_cap`'s estimate).
+PIPELINED_DP_TIME = 0.6
 RELINK_MIN_SECONDS = 0.5
 #: The choice between the two plans is skipped where the dearer costs more than this share above the
 #: cheaper (the cheaper is searched on): at 2000 cars its MIP took 1.46-1.65 s of the 5.5 s left after
@@ -526,13 +538,14 @@ def _waited_cost(eng: Engine, dual: _Dual, fresh_tensors: int, cap: int = WAITED
     return 1.2 * (eng.waited_passes(cap) * dual.per_backward + fresh_tensors * fresh)
 
 
-def _strong_cap(eng: Engine, dual: _Dual, window: float, plan: SimResult | None) -> int:
+def _strong_cap(eng: Engine, dual: _Dual, window: float, plan: SimResult | None, dp_time: float = 1.0) -> int:
     """Waited steps the stronger price iterations track: the most, up to STRONG_MAX_CAP and to 4 more
     than any car waits in `plan` (the incumbent), with which STRONG_ITERATIONS of them and the first
-    touch of their cap + 1 value tensors fit in `window`, but not below STRONG_MIN_CAP for time;
-    fewer (below 2: none) only where the tensors would pass WAITED_MAX_BYTES."""
+    touch of their cap + 1 value tensors fit in `window` (their DP at `dp_time` of its one-thread
+    time), but not below STRONG_MIN_CAP for time; fewer (below 2: none) only where the tensors would
+    pass WAITED_MAX_BYTES."""
     cap = _cap_top(eng, plan)
-    while cap > STRONG_MIN_CAP and (STRONG_ITERATIONS * _strong_cost(eng, dual, cap, fresh=False)
+    while cap > STRONG_MIN_CAP and (STRONG_ITERATIONS * dp_time * _strong_cost(eng, dual, cap, fresh=False)
                                     + _strong_cost(eng, dual, cap) > window):
         cap -= 1
     return cap
@@ -603,7 +616,8 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
                       post: Callable[[np.ndarray], object] | None = None,
                       on_slices: Callable[[list[np.ndarray]], object] | None = None,
                       on_mode: Callable[[str, float], object] | None = None, cold: bool = False,
-                      cut_plans: CutPlans | None = None) -> None:
+                      cut_plans: CutPlans | None = None, threads: Callable[[], int] | None = None,
+                      dp_time: float = 1.0) -> None:
     """The price iterations until `dual_end` (`share` seconds of the budget are theirs), the last
     STRONG_SHARE of them (on a `cold` start all of them, as the cheaper ones' prices are not where
     the stronger ones start) given to price iterations on the relaxation with waiting priced per path
@@ -615,11 +629,13 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
     on `eng`. On a `cold` start the stronger iterations start from its start prices, its queue prices
     included (on a warm one from the best bound's, the previous tick's). The cap and whether the
     stronger iterations fit are judged on STRONG_SHARE of `share` on either start. Where stronger
-    iterations ran, no cheaper ones follow (`_Dual.superseded`)."""
+    iterations ran, no cheaper ones follow (`_Dual.superseded`). `threads()`: their waited-steps DP's
+    threads (`strong_prices`); `dp_time`: its expected time over that window as a share of its time
+    on one thread (the cap's estimate)."""
     window = STRONG_SHARE * share
     scratch_fresh = _scratch_fresh(eng)  # no first touch where the spare holds the second tensor
     waited_cost = _waited_cost(eng, dual, scratch_fresh)
-    cap = _strong_cap(eng, dual, window, best.sim)
+    cap = _strong_cap(eng, dual, window, best.sim, dp_time)
     strong_cost, each = _strong_cost(eng, dual, cap), _strong_cost(eng, dual, cap, fresh=False)
     fits = STRONG_MIN_ITERATIONS * each + strong_cost <= window
     mode = "strong" if cap >= 2 and fits else "waited" if waited_cost <= window else ""
@@ -682,7 +698,7 @@ def _bound_refinement(eng: Engine, best: _Best, dual: _Dual, selfish: SimResult,
         st = strong_prices(eng, center, dual_end - integer_s - final_cost, best.target, cap=cap,
                            first_estimate=strong_cost, max_iterations=max(0, max_iterations - best.iterations),
                            on_plans=collect, on_bound=on_bound, on_slices=on_slices, method=STRONG_METHOD,
-                           cut_plans=cut_plans)
+                           cut_plans=cut_plans, threads=threads)
         best.iterations += st.iterations  # `max_iterations` counts the price iterations of both kinds
         dual.superseded = st.iterations > 0
         # (each better bound is already the best one where it beat it: `on_bound`)
@@ -899,6 +915,14 @@ def local_search(eng: Engine, start: SimResult, until: float, enough: Callable[[
     return SearchOutcome(plan_rows(searched), n_acc, n_mip, n_lns, pool.size, relinked)
 
 
+def _cores() -> int:
+    """CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
 def _mip_trial_due(pool_size: int, tried_at: int, sweeps_rate: float, first_rate: float) -> bool:
     """Whether the local search tries a round of MIPs over the generated plans now: a pool of plans
     MIP_RETRY_GROWTH times as large as at the last round (any pool before the first), once the sweeps
@@ -1078,7 +1102,12 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         # plans within capacity for relinking, as int32
         walks = Feed((1 + len(LATE_SHARES)) * (_rows_bytes(eng) // 2 + 4096))
         relinks = warm_start is not None
-        late_due = sorted(time.perf_counter() + share * remaining for share in LATE_SHARES)
+        # the search child launched late, the DP on two threads until then (a cold start, two cores)
+        # (not where the stronger iterations' plans go to a MIP here, MIP_MAX_CARS: it would take the
+        # child's time, and the child would start after it)
+        pipelined = not relinks and PIPELINED_LAUNCH_SHARE > 0 and _cores() >= 2 and eng.n_cars > MIP_MAX_CARS
+        pipelined_until = time.perf_counter() + PIPELINED_LAUNCH_SHARE * remaining
+        late_due = [] if pipelined else sorted(time.perf_counter() + share * remaining for share in LATE_SHARES)
         # the bundle's primal (`lagrange.primal`), for them and for the plans played out with queues
         played_out = _PlayedOut()
         cut_plans = played_out.plans
@@ -1111,6 +1140,17 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             (`_PlayedOut`). Returns whether the gap is at the target (the iterations stop)."""
             nonlocal walked, strong_seen
             strong_seen += 1
+            if pipelined and child is None:
+                if time.perf_counter() < pipelined_until:
+                    played_out.offer(eng, best)
+                    return _gap(best) <= target_gap
+                prices = best.prices[:2] if best.prices is not None else (eng.mu, eng.lam)
+                _, first, what = bundle_primal_plan(eng, stacks, prices, cut_plans)
+                _offer(best, first)
+                launch(first if within_capacity(eng, first) else start)  # by construction it is
+                notes.append(f"the local search launched {time.perf_counter() - t0:.2f} s into the solve, after "
+                             f"{strong_seen} stronger iterations on two threads, from {what}")
+                return _gap(best) <= target_gap
             if not walked:
                 walked = True
                 walks.post(capacity_walk(eng, stacks).astype(np.int32))
@@ -1144,6 +1184,8 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             LAUNCH_AFTER of them, at `each` seconds, would end past the launch's latest time, or where
             the search would have less than LAUNCH_MIN_SEARCH seconds after that time."""
             late = time.perf_counter() + LAUNCH_AFTER * each > launch_at
+            if pipelined and mode == "strong":
+                return  # launched from the bundle's primal plan (`slices_done`)
             if child is None and (mode != "strong" or late or deadline - launch_at < LAUNCH_MIN_SEARCH):
                 launch(start)
 
@@ -1156,7 +1198,10 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         try:
             _bound_refinement(eng, best, dual, selfish_priced, deadline, remaining, target_gap,
                               max_iterations, notes, post=post, on_slices=slices_done, on_mode=mode_chosen,
-                              cold=warm_start is None, cut_plans=cut_plans)
+                              cold=warm_start is None, cut_plans=cut_plans,
+                              threads=lambda: 2 if pipelined and child is None else 1,
+                              dp_time=(PIPELINED_LAUNCH_SHARE * PIPELINED_DP_TIME + 1.0 - PIPELINED_LAUNCH_SHARE
+                                       if pipelined else 1.0))
             if child is None:  # the stronger iterations ended before the launch (target reached, or no time)
                 launch(start if best.sim is None else best.sim)
             _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)
