@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -26,11 +27,15 @@ def test_two_threads_give_the_values_and_slices_of_one(data_dir, monkeypatch, ca
     tails = [np.full(blk.G, eng.w_wait * (2 * cap + 1) * 1.5) for blk in eng.blocks]
     one = eng.waited_values(cap, tail=tails)
     fresh = eng.waited_values(cap, tail=tails, threads=2)
+    assert one is not None and fresh is not None
+    slices = [stack.copy() for stack in fresh[1]]
     eng.mu = eng.mu + 0.7  # other values in the slices, written over below
-    eng.waited_values(cap, into=fresh[1] if fresh else None, threads=2)
+    other = eng.waited_values(cap, into=fresh[1], threads=2)
+    assert other is not None and not np.array_equal(other[0], one[0])
     eng.mu = eng.mu - 0.7
-    over = eng.waited_values(cap, tail=tails, into=fresh[1] if fresh else None, threads=2)
-    assert one is not None and fresh is not None and over is not None
+    over = eng.waited_values(cap, tail=tails, into=fresh[1], threads=2)
+    assert over is not None
+    assert all(np.array_equal(a, b) for a, b in zip(slices, over[1], strict=True))
     for got in (fresh, over):
         assert np.array_equal(got[0], one[0])
         assert all(np.array_equal(a, b) for a, b in zip(got[1], one[1], strict=True))
@@ -76,3 +81,11 @@ def test_a_stop_or_a_failure_ends_both_threads() -> None:
 
     with pytest.raises(ValueError, match="slice 3"):
         pipelined_slices(8, 10, fails)
+
+
+def test_a_deadline_passed_abandons_the_dp_on_two_threads(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """`waited_values(threads=2)` returns None where the slices left would end past `deadline`, as on
+    one thread, and the values where they fit."""
+    eng, _ = selfish_engine(congested_sioux_falls())
+    assert eng.waited_values(8, threads=2, deadline=time.perf_counter()) is None
+    assert eng.waited_values(8, threads=2, deadline=time.perf_counter() + 60.0) is not None

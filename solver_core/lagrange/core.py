@@ -495,7 +495,7 @@ class Engine:
                 kept.append(stack)
             else:
                 spare = fresh_memory(blk.V.shape, f, fill=INF) if scratch is None else scratch[b]
-            if keep and threads >= 2 and not reference and cap >= 1:
+            if keep and threads >= 2 and not reference:
                 started = time.perf_counter()
                 if not self._piped_slices(blk, stack, cap, tail[b] if tail is not None else None, dc, chc,
                                           waited_before, fresh, deadline, started, passes_left):
@@ -515,10 +515,7 @@ class Engine:
                         out.fill(INF)
                 else:
                     out = blk.V if s % 2 == 0 else spare  # the other one holds slice s + 1
-                price = (np.full(blk.G, self.w_wait * (2 * s + 1), dtype=f) if tail is None or s < cap
-                         else tail[b].astype(f))
-                skip = max(0, s - waited_before)
-                first = None if skip == 0 else np.minimum(self.first_step + skip, self.H)
+                price, first = self._slice_inputs(blk, s, cap, None if tail is None else tail[b], waited_before)
                 self._backward_block(blk, price, dc, chc, wait_into=after, out=out,
                                      reference=reference, first_step=first)
                 after = out
@@ -535,22 +532,31 @@ class Engine:
             values -= (1.0 + 2.0 * VALUE_RTOL) * self.tail_deficits(cap, tail)[0]
         return values, kept
 
+    def _slice_inputs(self, blk: Block, s: int, cap: int, tail: np.ndarray | None,
+                      waited_before: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """`waited_values`' waiting price per group of slice s of block `blk` (the true increment
+        w(2s + 1); `tail` in slice cap where given), and its first step per node (None: the engine's):
+        max(0, s - `waited_before`) steps after each node's first."""
+        price = (np.full(blk.G, self.w_wait * (2 * s + 1), dtype=self.dtype) if tail is None or s < cap
+                 else tail.astype(self.dtype))
+        skip = max(0, s - waited_before)
+        return price, None if skip == 0 else np.minimum(self.first_step + skip, self.H)
+
     def _piped_slices(self, blk: Block, stack: np.ndarray, cap: int, tail: np.ndarray | None, dc: np.ndarray,
                       chc: np.ndarray, waited_before: int, fresh: bool, deadline: float | None, started: float,
                       passes_left: int) -> bool:
         """`waited_values`' slices of block `blk` into `stack` on two threads (`pipeline`): False where
         the passes left (`passes_left` in all, these included), at this block's pace so far, would end
         past `deadline`."""
-        f = self.dtype
-        prices = [np.full(blk.G, self.w_wait * (2 * s + 1), dtype=f) if tail is None or s < cap else tail.astype(f)
-                  for s in range(cap + 1)]
-        firsts = [np.minimum(self.first_step + max(0, s - waited_before), self.H) for s in range(cap + 1)]
+        inputs = [self._slice_inputs(blk, s, cap, tail, waited_before) for s in range(cap + 1)]
 
         def compute(s: int, k_top: int, k_low: int) -> None:
             if fresh and k_top >= self.H:
                 stack[s].fill(INF)
-            self._backward_block(blk, prices[s], dc, chc, wait_into=None if s == cap else stack[s + 1],
-                                 out=stack[s], first_step=np.maximum(firsts[s], k_low), k_top=k_top)
+            price, first = inputs[s]
+            self._backward_block(blk, price, dc, chc, wait_into=None if s == cap else stack[s + 1], out=stack[s],
+                                 first_step=np.maximum(self.first_step if first is None else first, k_low),
+                                 k_top=k_top)
 
         def slice_done(s: int) -> bool:
             if deadline is None or s == 0:

@@ -61,12 +61,10 @@ def pipelined_slices(cap: int, horizon: int, compute: Callable[[int, int, int], 
                 stopped[0] = True
                 cond.notify_all()
 
-    helper = threading.Thread(target=work, args=(cap - 1, None), daemon=True)
-    if cap >= 1:
-        helper.start()
+    helper = threading.Thread(target=work, args=(cap - 1, None), daemon=True)  # no slice at cap 0
+    helper.start()
     work(cap, slice_done)
-    if cap >= 1:
-        helper.join()
+    helper.join()
     if failed:
         raise failed[0]
     return not stopped[0]

@@ -1106,8 +1106,9 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
         # (not where the stronger iterations' plans go to a MIP here, MIP_MAX_CARS: it would take the
         # child's time, and the child would start after it)
         pipelined = not relinks and PIPELINED_LAUNCH_SHARE > 0 and _cores() >= 2 and eng.n_cars > MIP_MAX_CARS
-        pipelined_until = time.perf_counter() + PIPELINED_LAUNCH_SHARE * remaining
-        late_due = [] if pipelined else sorted(time.perf_counter() + share * remaining for share in LATE_SHARES)
+        # the late plans: handed to the child, or where it is not launched yet (pipelined) its start
+        late_due = sorted(time.perf_counter() + share * remaining
+                          for share in ((PIPELINED_LAUNCH_SHARE,) if pipelined else LATE_SHARES))
         # the bundle's primal (`lagrange.primal`), for them and for the plans played out with queues
         played_out = _PlayedOut()
         cut_plans = played_out.plans
@@ -1136,38 +1137,34 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             warm start the first slices' walk handed to the child (relinking), on a cold start the
             child launched from a walk at the best prices once it is due; on either, later
             (LATE_SHARES), a plan of the bundle's primal within capacity (`bundle_primal_plan`) handed
-            to it (relinking); now and then the bundle's plans played out with queues offered as a plan
-            (`_PlayedOut`). Returns whether the gap is at the target (the iterations stop)."""
+            to it (relinking), or where `pipelined` the child launched from it then
+            (PIPELINED_LAUNCH_SHARE); now and then the bundle's plans played out with queues offered as a
+            plan (`_PlayedOut`). Returns whether the gap is at the target (the iterations stop)."""
             nonlocal walked, strong_seen
             strong_seen += 1
-            if pipelined and child is None:
-                if time.perf_counter() < pipelined_until:
-                    played_out.offer(eng, best)
-                    return _gap(best) <= target_gap
-                prices = best.prices[:2] if best.prices is not None else (eng.mu, eng.lam)
-                _, first, what = bundle_primal_plan(eng, stacks, prices, cut_plans)
-                _offer(best, first)
-                launch(first if within_capacity(eng, first) else start)  # by construction it is
-                notes.append(f"the local search launched {time.perf_counter() - t0:.2f} s into the solve, after "
-                             f"{strong_seen} stronger iterations on two threads, from {what}")
-                return _gap(best) <= target_gap
             if not walked:
                 walked = True
                 walks.post(capacity_walk(eng, stacks).astype(np.int32))
             prices = best.prices[:2] if best.prices is not None else (eng.mu, eng.lam)
-            if late_due and child is not None and time.perf_counter() >= late_due[0]:
+            if late_due and (child is not None or pipelined) and time.perf_counter() >= late_due[0]:
                 while late_due and time.perf_counter() >= late_due[0]:
                     late_due.pop(0)
                 # it plays the plans out too, and offers the cheaper: no offer of its own this time
                 late_rows, late, what = bundle_primal_plan(eng, stacks, prices, cut_plans)
-                if within_capacity(eng, late):  # by construction it is; never handed over if not
+                fits = within_capacity(eng, late)  # by construction it does; never searched from if not
+                if fits:
                     _offer(best, late)
+                if child is None:
+                    launch(late if fits else start)
+                    notes.append(f"the local search launched {time.perf_counter() - t0:.2f} s into the solve, "
+                                 f"after {strong_seen} stronger iterations on two threads, from {what}")
+                elif fits:
                     walks.post(late_rows.astype(np.int32))
                     notes.append(f"{what} handed to the search {time.perf_counter() - t0:.2f} s "
                                  f"into the solve, after {strong_seen} stronger iterations")
             else:
                 played_out.offer(eng, best)
-            if child is not None or (strong_seen < LAUNCH_AFTER and time.perf_counter() < launch_at):
+            if pipelined or child is not None or (strong_seen < LAUNCH_AFTER and time.perf_counter() < launch_at):
                 return _gap(best) <= target_gap
             walked_plan = evaluate(eng, capacity_walk_at(eng, stacks, prices), np.arange(eng.n_cars))
             if not within_capacity(eng, walked_plan):  # by construction it is; never searched from if not
@@ -1183,9 +1180,9 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
             """The child starts at once without stronger iterations (no slices to walk along) or where
             LAUNCH_AFTER of them, at `each` seconds, would end past the launch's latest time, or where
             the search would have less than LAUNCH_MIN_SEARCH seconds after that time."""
-            late = time.perf_counter() + LAUNCH_AFTER * each > launch_at
             if pipelined and mode == "strong":
                 return  # launched from the bundle's primal plan (`slices_done`)
+            late = time.perf_counter() + LAUNCH_AFTER * each > launch_at
             if child is None and (mode != "strong" or late or deadline - launch_at < LAUNCH_MIN_SEARCH):
                 launch(start)
 
@@ -1200,8 +1197,7 @@ def _solve_scalable_state(problem: Problem, time_limit: float, warm_start: WarmS
                               max_iterations, notes, post=post, on_slices=slices_done, on_mode=mode_chosen,
                               cold=warm_start is None, cut_plans=cut_plans,
                               threads=lambda: 2 if pipelined and child is None else 1,
-                              dp_time=(PIPELINED_LAUNCH_SHARE * PIPELINED_DP_TIME + 1.0 - PIPELINED_LAUNCH_SHARE
-                                       if pipelined else 1.0))
+                              dp_time=1.0 - PIPELINED_LAUNCH_SHARE * (1.0 - PIPELINED_DP_TIME) if pipelined else 1.0)
             if child is None:  # the stronger iterations ended before the launch (target reached, or no time)
                 launch(start if best.sim is None else best.sim)
             _dual_loop(eng, best, dual, deadline, target_gap, max_iterations)
